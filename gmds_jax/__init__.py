@@ -1,0 +1,26 @@
+"""gmds_jax: analysis of two-dimensional non-rigid shapes in JAX.
+
+Bronstein, Bronstein, Bruckstein & Kimmel, "Analysis of Two-Dimensional Non-Rigid Shapes",
+IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial similarity.
+"""
+
+from . import datasets
+from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, geodesic_matrix, voronoi_areas, voronoi_cells
+from .preprocess import binarize, load_shape, read_image, shape_from_mesh
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Shape",
+    "load_shape",
+    "shape_from_mesh",
+    "read_image",
+    "binarize",
+    "geodesic_matrix",
+    "METHODS",
+    "DEFAULT_METHOD",
+    "farthest_point_sampling",
+    "voronoi_areas",
+    "voronoi_cells",
+    "datasets",
+]

@@ -1,0 +1,240 @@
+"""Built-in articulated silhouettes with ground truth (paper §2.3), and folder listing.
+
+Every class is a tree of rigid parts joined by small joints: each part is a bar with a
+rounded tip whose base narrows to a neck (the joint) inside its parent.  A pose draws the
+joint angles at random within limits, then a random rotation and (optionally) a reflection of
+the whole shape.  Each part's part-local → pixel transform is kept, so the ground-truth
+correspondence of any point follows from the part it lies in.  No downloads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+__all__ = ["CLASSES", "ArticulatedShape", "articulated_shape", "make_dataset", "correspondence", "image_paths"]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Part:
+    parent: int  # -1 for the root
+    length: float
+    width: float
+    rest: float  # angle to the parent's axis, degrees
+    swing: float  # ± range of the joint angle around ``rest``, degrees
+    attach: float = 1.0  # where on the parent's axis (fraction of its length)
+    offset: float = 0.0  # across the parent's axis (fraction of its half width)
+
+
+def _limb(parent, first, length=1.3, width=0.42, rest=0.0, swing=35.0, attach=1.0, offset=0.0, bend=45.0):
+    """Two-segment limb: (upper, lower), lower attached at the upper's tip."""
+    return [_Part(parent, length, width, rest, swing, attach, offset), _Part(first, length * 0.9, width * 0.9, 0.0, bend)]
+
+
+def _classes() -> dict[str, list[_Part]]:
+    human = [_Part(-1, 2.4, 1.1, 0, 0), _Part(0, 0.8, 0.75, 0, 20)]
+    human += _limb(0, 2, rest=115, swing=30, attach=0.9, offset=0.55)
+    human += _limb(0, 4, rest=-115, swing=30, attach=0.9, offset=-0.55)
+    human += _limb(0, 6, length=1.5, width=0.5, rest=170, swing=8, attach=0.08, offset=0.5, bend=35)
+    human += _limb(0, 8, length=1.5, width=0.5, rest=-170, swing=8, attach=0.08, offset=-0.5, bend=35)
+    quad = [_Part(-1, 3.0, 1.0, 0, 0), _Part(0, 1.1, 0.55, 45, 25)]
+    for k, at in enumerate((0.12, 0.88)):
+        quad += _limb(0, 2 + 2 * k, length=1.1, width=0.4, rest=-90, swing=20, attach=at, offset=-0.6, bend=35)
+    quad += [_Part(0, 1.0, 0.3, 200, 25, 0.0, 0.2)]
+    star = [_Part(-1, 1.2, 1.2, 0, 0)]
+    for k in range(5):
+        star += _limb(0, 1 + 2 * k, length=1.4, width=0.38, rest=72 * k, swing=12, bend=40)
+    tongs = [_Part(-1, 0.8, 0.8, 0, 0)]
+    tongs += _limb(0, 1, length=1.8, width=0.36, rest=25, swing=8, attach=0.8, offset=0.6, bend=20)
+    tongs += _limb(0, 3, length=1.8, width=0.36, rest=-25, swing=8, attach=0.8, offset=-0.6, bend=20)
+    snake = [_Part(-1, 1.1, 0.5, 0, 0)] + [_Part(k, 1.1, 0.5, 0, 35) for k in range(5)]
+    antler = [_Part(-1, 3.0, 0.6, 0, 0)]
+    for k, (at, side) in enumerate(((0.45, 1), (0.75, -1), (1.0, 1))):
+        antler += _limb(0, 1 + 2 * k, length=0.9, width=0.34, rest=50 * side, swing=15, attach=at, offset=0.4 * side, bend=35)
+    return {"human": human, "quadruped": quad, "star": star, "tongs": tongs, "snake": snake, "antler": antler}
+
+
+_PARTS = _classes()
+CLASSES: tuple[str, ...] = tuple(_PARTS)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArticulatedShape:
+    """One posed articulated silhouette.
+
+    Attributes:
+      mask: (H, W) bool foreground.
+      labels: (H, W) int part index of every pixel (-1 for background; a joint pixel takes
+        the child part).
+      transforms: (K, 3, 3) homogeneous part-local (units) → pixel xy transforms.
+      class_name: the class.
+      angles: (K,) joint angles in degrees (relative to the parent).
+    """
+
+    mask: np.ndarray
+    labels: np.ndarray
+    transforms: np.ndarray
+    class_name: str
+    angles: np.ndarray
+
+
+def _part_outline(part: _Part, neck: float, n_cap: int = 10) -> np.ndarray:
+    """Counter-clockwise outline in part-local units: neck at x=0, rounded tip at x=length."""
+    L, w = part.length, part.width / 2.0
+    n = min(neck * part.width, part.width) / 2.0
+    flare = min(0.6 * part.width, 0.4 * L)
+    tip = max(L - w, flare)
+    cap = [(tip + w * np.cos(t), w * np.sin(t)) for t in np.linspace(-np.pi / 2, np.pi / 2, n_cap)]
+    return np.array([(0.0, -n), (flare, -w), *cap, (flare, w), (0.0, n)])
+
+
+def _rot(deg: float) -> np.ndarray:
+    t = np.radians(deg)
+    return np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+
+
+def _trans(x: float, y: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, x], [0.0, 1.0, y], [0.0, 0.0, 1.0]])
+
+
+def _pose_transforms(parts: list[_Part], angles: np.ndarray) -> np.ndarray:
+    T = np.zeros((len(parts), 3, 3))
+    for k, p in enumerate(parts):
+        if p.parent < 0:
+            T[k] = _rot(angles[k])
+        else:
+            q = parts[p.parent]
+            # attach=1 is the centre of the parent's rounded tip, so the joint is inside it
+            joint = _trans(p.attach * (q.length - q.width / 2.0), p.offset * q.width / 2.0)
+            T[k] = T[p.parent] @ joint @ _rot(angles[k])
+    return T
+
+
+def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:2, :2].T + T[:2, 2]
+
+
+def articulated_shape(
+    class_name: str,
+    *,
+    seed: int | np.random.Generator = 0,
+    size: int = 160,
+    rotate: bool = True,
+    reflect: bool | None = None,
+    neck: float = 0.45,
+    max_tries: int = 200,
+) -> ArticulatedShape:
+    """A random pose of a built-in articulated class.
+
+    Args:
+      class_name: one of ``CLASSES``.
+      seed: random seed or generator (pose, rotation, reflection).
+      size: the shape's larger extent in pixels (before the margin).
+      rotate: random global rotation.
+      reflect: mirror the shape; ``None`` (default) flips a coin.
+      neck: joint width as a fraction of the child's width (smaller = more ideal joints).
+
+    Poses where non-adjacent parts touch are redrawn, so the topology never changes.
+    """
+    from scipy import ndimage
+    from skimage.draw import polygon as draw_polygon
+
+    if class_name not in _PARTS:
+        raise ValueError(f"unknown class {class_name!r}; choose from {CLASSES}")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    parts = _PARTS[class_name]
+    outlines = [_part_outline(p, neck if p.parent >= 0 else 1.0) for p in parts]
+    for _ in range(max_tries):
+        angles = np.array([p.rest + rng.uniform(-p.swing, p.swing) for p in parts])
+        G = _rot(rng.uniform(0, 360) if rotate else 0.0)
+        flip = bool(rng.integers(2)) if reflect is None else reflect
+        if flip:
+            G = np.diag([-1.0, 1.0, 1.0]) @ G
+        T = np.einsum("ij,kjl->kil", G, _pose_transforms(parts, angles))
+        world = [_apply(T[k], o) for k, o in enumerate(outlines)]
+        allpts = np.concatenate(world)
+        lo, hi = allpts.min(0), allpts.max(0)
+        s = size / float(np.max(hi - lo))
+        margin = 4.0
+        to_px = _trans(margin - s * lo[0], margin - s * lo[1]) @ np.diag([s, s, 1.0])
+        H, W = (np.ceil(s * (hi - lo)) + 2 * margin + 1).astype(int)[::-1]
+        labels = -np.ones((H, W), dtype=np.int64)
+        part_masks = []
+        for k, o in enumerate(world):
+            px = _apply(to_px, o)
+            rr, cc = draw_polygon(px[:, 1], px[:, 0], shape=(H, W))
+            m = np.zeros((H, W), bool)
+            m[rr, cc] = True
+            part_masks.append(m)
+        if _parts_collide(parts, part_masks):
+            continue
+        for k, m in enumerate(part_masks):  # children after parents: joints take the child
+            labels[m] = k
+        mask = ndimage.binary_fill_holes(labels >= 0)  # pixel gaps at joints are not holes
+        if ndimage.label(mask)[1] != 1:
+            continue
+        if not np.all(labels[mask] >= 0):
+            _, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
+            labels = np.where(mask, labels[ri, ci], -1)
+        return ArticulatedShape(mask, labels, np.einsum("ij,kjl->kil", to_px, T), class_name, angles)
+    raise RuntimeError(f"no collision-free pose of {class_name!r} in {max_tries} tries")
+
+
+def _parts_collide(parts: list[_Part], masks: list[np.ndarray]) -> bool:
+    """True when two parts that are not parent and child touch (within 2 px) outside their
+    parents: overlaps inside a common parent leave the silhouette's topology unchanged."""
+    from scipy.ndimage import binary_dilation
+
+    grown = [binary_dilation(m, iterations=2) for m in masks]
+    for i in range(len(parts)):
+        for j in range(i + 1, len(parts)):
+            if parts[j].parent == i or parts[i].parent == j:
+                continue
+            touch = grown[i] & masks[j]
+            for k in {parts[i].parent, parts[j].parent} - {-1}:
+                touch &= ~masks[k]
+            if touch.any():
+                return True
+    return False
+
+
+def make_dataset(
+    classes: tuple[str, ...] | list[str] = CLASSES, n_poses: int = 5, *, seed: int = 0, **kwargs
+) -> list[ArticulatedShape]:
+    """``n_poses`` random poses (with rotations and reflections) of each class, class-major."""
+    rng = np.random.default_rng(seed)
+    return [articulated_shape(c, seed=rng, **kwargs) for c in classes for _ in range(n_poses)]
+
+
+def correspondence(a: ArticulatedShape, b: ArticulatedShape, points_a: np.ndarray) -> np.ndarray:
+    """Ground-truth images (n, 2) on ``b`` of points (n, 2) xy on ``a`` (same class).
+
+    A point takes the part of its nearest foreground pixel of ``a``, is expressed in that
+    part's local frame, and is mapped by the same part's transform in ``b``.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    if a.class_name != b.class_name:
+        raise ValueError(f"no correspondence between classes {a.class_name!r} and {b.class_name!r}")
+    pts = np.asarray(points_a, dtype=np.float64)
+    _, (ri, ci) = distance_transform_edt(~a.mask, return_indices=True)
+    r = np.clip(np.rint(pts[:, 1]).astype(int), 0, a.mask.shape[0] - 1)
+    c = np.clip(np.rint(pts[:, 0]).astype(int), 0, a.mask.shape[1] - 1)
+    part = a.labels[ri[r, c], ci[r, c]]
+    local = np.einsum("nij,nj->ni", np.linalg.inv(a.transforms[part]), np.c_[pts, np.ones(len(pts))])
+    return np.einsum("nij,nj->ni", b.transforms[part], local)[:, :2]
+
+
+def image_paths(folder: str | os.PathLike) -> list[str]:
+    """Image files of a folder, sorted by file name (the row order of distance matrices)."""
+    from .preprocess.io import IMAGE_SUFFIXES
+
+    folder = os.fspath(folder)
+    if not os.path.isdir(folder):
+        raise ValueError(f"not a directory: {folder!r}")
+    names = sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_SUFFIXES))
+    if not names:
+        raise ValueError(f"no image files in {folder!r}")
+    return [os.path.join(folder, n) for n in names]

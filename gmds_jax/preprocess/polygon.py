@@ -1,0 +1,210 @@
+"""Masks and point lists → validated polygons with holes (host only, numpy).
+
+A polygon is a list of closed rings, each an (n, 2) float64 array of xy vertices
+(x = column, y = row, pixel units), without the closing repeat.  Ring 0 is the outer
+boundary, counter-clockwise in xy (positive signed area); the others are holes, clockwise.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+__all__ = [
+    "mask_to_polygon",
+    "validate_polygon",
+    "polygon_area",
+    "points_in_polygon",
+    "ring_edges",
+    "segments_distance",
+]
+
+MIN_PIXELS = 30  # below this a silhouette has too little area to mesh
+
+
+def signed_area(ring: np.ndarray) -> float:
+    """Shoelace signed area of a closed ring (positive when counter-clockwise in xy)."""
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def polygon_area(rings: list[np.ndarray]) -> float:
+    """Area enclosed by the outer ring minus the holes (units²)."""
+    return abs(signed_area(rings[0])) - sum(abs(signed_area(r)) for r in rings[1:])
+
+
+def ring_edges(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end points (E, 2), (E, 2) of all ring edges."""
+    starts = np.concatenate(rings)
+    ends = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    return starts, ends
+
+
+def points_in_polygon(points: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
+    """Even-odd point-in-polygon test, (n,) bool; holes count as outside."""
+    a, b = ring_edges(rings)
+    px, py = points[:, 0:1], points[:, 1:2]
+    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    straddles = (ay > py) != (by > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
+    return (np.sum(straddles & (px < x_cross), axis=1) % 2) == 1
+
+
+def segments_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance (n, m) from each point to each segment [a_j, b_j]."""
+    ab = b - a
+    ap = points[:, None, :] - a[None]
+    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
+def _proper_crossings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(E, E) bool: segments i and j cross or overlap, ignoring shared endpoints of neighbours."""
+
+    def orient(p, q, r):
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+    A, B = a[:, None], b[:, None]
+    C, D = a[None], b[None]
+    d1, d2 = orient(A, B, C), orient(A, B, D)
+    d3, d4 = orient(C, D, A), orient(C, D, B)
+    cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+    # Collinear overlap (both orientations zero and projections overlap).
+    collinear = (d1 == 0) & (d2 == 0)
+    ab = b - a
+    t_c = np.sum((C - A) * ab[:, None], -1)
+    t_d = np.sum((D - A) * ab[:, None], -1)
+    len2 = np.sum(ab * ab, -1)[:, None]
+    lo, hi = np.minimum(t_c, t_d), np.maximum(t_c, t_d)
+    overlap = collinear & (hi > 0) & (lo < len2) & ~np.eye(len(a), dtype=bool)
+    return cross | overlap
+
+
+def is_simple(rings: list[np.ndarray]) -> bool:
+    """True when no two edges of the polygon (any rings) cross or overlap."""
+    a, b = ring_edges(rings)
+    if len(a) > 4000:  # O(E²) memory; chunk rows
+        return all(not _chunk_crossings(a, b, i) for i in range(0, len(a), 512))
+    return not _proper_crossings(a, b).any()
+
+
+def _chunk_crossings(a, b, start):
+    sub = slice(start, start + 512)
+    aa = np.concatenate([a[sub], a])
+    bb = np.concatenate([b[sub], b])
+    c = _proper_crossings(aa, bb)[: len(a[sub]), len(a[sub]) :]
+    idx = np.arange(len(a[sub]))
+    c[idx, start + idx] = False
+    return c.any()
+
+
+def _clean_ring(ring: np.ndarray, scale: float) -> np.ndarray:
+    """Drop a repeated closing point and consecutive duplicates."""
+    if len(ring) > 1 and np.allclose(ring[0], ring[-1], atol=1e-12 * scale):
+        ring = ring[:-1]
+    step = np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)
+    return ring[step > 1e-12 * scale] if len(ring) > 1 else ring
+
+
+def validate_polygon(source) -> list[np.ndarray]:
+    """Check and orient a user polygon: an (n, 2) array, or a list of them (outer, holes...).
+
+    Raises ``ValueError`` for fewer than 3 points, NaN/inf coordinates, zero area,
+    self-intersections, or holes outside the outer ring.
+    """
+    rings_in = [source] if isinstance(source, np.ndarray) and source.ndim == 2 else list(source)
+    rings = []
+    for k, r in enumerate(rings_in):
+        r = np.asarray(r, dtype=np.float64)
+        if r.ndim != 2 or r.shape[1] != 2:
+            raise ValueError(f"polygon ring {k} must have shape (n, 2), got {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError(f"polygon ring {k} has NaN or infinite coordinates")
+        scale = max(1.0, float(np.abs(r).max())) if r.size else 1.0
+        r = _clean_ring(r, scale)
+        if len(r) < 3:
+            raise ValueError(f"polygon ring {k} has {len(r)} distinct points; at least 3 are needed")
+        if abs(signed_area(r)) <= 1e-12 * scale**2:
+            raise ValueError(f"polygon ring {k} has zero area (collinear points)")
+        want_ccw = k == 0
+        if (signed_area(r) > 0) != want_ccw:
+            r = r[::-1].copy()
+        rings.append(r)
+    if not is_simple(rings):
+        raise ValueError("polygon is self-intersecting (or its holes touch each other or the outer ring)")
+    for k, hole in enumerate(rings[1:], start=1):
+        if not points_in_polygon(hole[:1], rings[:1])[0]:
+            raise ValueError(f"hole {k} lies outside the outer ring")
+    return rings
+
+
+def mask_to_polygon(
+    mask: np.ndarray,
+    *,
+    simplify_tolerance: float = 1.0,
+    min_hole_area: float | None = None,
+    on_multiple: str = "warn",
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Boundary polygon of the largest 4-connected component of a binary mask.
+
+    Args:
+      mask: (H, W) bool foreground mask.
+      simplify_tolerance: Douglas-Peucker tolerance in pixels applied to the
+        half-coverage contour (``skimage.measure.find_contours`` at level 0.5); 1 px removes
+        the pixel staircase while keeping every feature wider than a pixel.  Lowered
+        automatically where simplification would make the polygon self-intersect.
+      min_hole_area: holes smaller than this many pixels are filled (default: 8 px or 0.1 %
+        of the component's area, whichever is larger) — single-pixel holes are noise.
+      on_multiple: what to do when the mask has several components: ``"warn"`` (keep the
+        largest and warn), ``"error"`` or ``"ignore"``.
+
+    Returns the rings and the kept component's mask.
+    """
+    from scipy import ndimage
+    from skimage import measure
+
+    if on_multiple not in ("warn", "error", "ignore"):
+        raise ValueError(f"on_multiple must be 'warn', 'error' or 'ignore', got {on_multiple!r}")
+    mask = np.asarray(mask, dtype=bool)
+    labels, n = ndimage.label(mask)  # 4-connectivity: diagonal touches are separate parts
+    if n == 0:
+        raise ValueError("empty mask: no foreground pixels")
+    sizes = np.bincount(labels.ravel())[1:]
+    keep = int(np.argmax(sizes)) + 1
+    if n > 1:
+        msg = (
+            f"mask has {n} connected components (sizes {sorted(sizes.tolist(), reverse=True)[:5]}...); "
+            "keeping the largest"
+        )
+        if on_multiple == "error":
+            raise ValueError(msg.replace("; keeping the largest", ""))
+        if on_multiple == "warn":
+            warnings.warn(msg, stacklevel=3)
+    component = labels == keep
+    area = int(component.sum())
+    if area < MIN_PIXELS:
+        raise ValueError(f"shape too small to mesh: {area} pixels, the minimum is {MIN_PIXELS}")
+    if min_hole_area is None:
+        min_hole_area = max(8.0, 1e-3 * area)
+    holes, n_holes = ndimage.label(ndimage.binary_fill_holes(component) & ~component)
+    if n_holes:
+        hole_sizes = np.bincount(holes.ravel())
+        small = np.flatnonzero(hole_sizes < min_hole_area)
+        component = component | np.isin(holes, small[small > 0])
+    padded = np.pad(component, 1).astype(np.float64)
+    contours = measure.find_contours(padded, 0.5, fully_connected="low")
+    # (row, col) → (x, y), undo the padding.
+    closed = [c[:, ::-1] - 1.0 for c in contours if len(c) > 3]
+    closed.sort(key=lambda r: -abs(signed_area(r[:-1])))
+    tol = float(simplify_tolerance)
+    while True:
+        simplified = [measure.approximate_polygon(c, tol)[:-1] if tol > 0 else c[:-1] for c in closed]
+        simplified = [s if len(s) >= 3 else c[:-1] for s, c in zip(simplified, closed)]
+        try:
+            return validate_polygon(simplified), component
+        except ValueError:
+            if tol == 0:
+                raise
+            tol = tol / 2 if tol > 0.1 else 0.0

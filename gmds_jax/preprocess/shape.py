@@ -1,0 +1,131 @@
+"""``load_shape``: image / mask / polygon → triangulated ``Shape`` with geodesics (host)."""
+
+from __future__ import annotations
+
+import os
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..geometry.geodesics import DEFAULT_METHOD, geodesic_matrix
+from ..geometry.mesh import Shape, face_neighbors, vertex_areas
+from .io import binarize, read_image
+from .polygon import mask_to_polygon, validate_polygon
+from .triangulate import triangle_angles, triangulate_polygon
+
+__all__ = ["load_shape", "shape_from_mesh", "source_to_polygon"]
+
+DEFAULT_N_VERTICES = 1000
+
+
+def _is_polygon(source) -> bool:
+    """(n, 2) arrays are polygons (an image two pixels wide is too small to mesh anyway);
+    so are lists whose first item is such an array (outer ring, then holes)."""
+    if isinstance(source, np.ndarray):
+        return source.ndim == 2 and source.shape[1] == 2
+    if isinstance(source, (list, tuple)) and len(source) > 0:
+        if all(isinstance(r, np.ndarray) and r.ndim == 2 and r.shape[1] == 2 for r in source):
+            return True  # list of rings
+        try:
+            arr = np.asarray(source, dtype=np.float64)
+        except (ValueError, TypeError):
+            return False
+        return arr.ndim == 2 and arr.shape[1] == 2
+    return False
+
+
+def source_to_polygon(
+    source,
+    *,
+    threshold: float | None = None,
+    foreground: str = "auto",
+    simplify_tolerance: float = 1.0,
+    min_hole_area: float | None = None,
+    on_multiple: str = "warn",
+) -> list[np.ndarray]:
+    """The validated polygon rings (outer CCW, holes CW) of an image path, array or polygon."""
+    if isinstance(source, (str, os.PathLike)):
+        source = read_image(source)
+    elif _is_polygon(source):
+        if isinstance(source, (list, tuple)) and not isinstance(source[0], np.ndarray):
+            source = np.asarray(source, dtype=np.float64)
+        return validate_polygon(source)
+    image = np.asarray(source)
+    if image.ndim not in (2, 3) or image.dtype == object:
+        raise ValueError(
+            "source must be an image path, a 2-D mask/grey image, an (H, W, 3|4) colour image, "
+            f"or an (n, 2) polygon; got an array of shape {image.shape}"
+        )
+    mask = binarize(image, threshold=threshold, foreground=foreground)
+    rings, _ = mask_to_polygon(
+        mask, simplify_tolerance=simplify_tolerance, min_hole_area=min_hole_area, on_multiple=on_multiple
+    )
+    return rings
+
+
+def shape_from_mesh(vertices, faces, *, geodesic_method: str = DEFAULT_METHOD, dtype=jnp.float32) -> Shape:
+    """Build a ``Shape`` (neighbours, areas, boundary, geodesics) from a planar triangle mesh."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    neighbors = face_neighbors(faces)
+    boundary = np.zeros(len(vertices), dtype=bool)
+    f, k = np.nonzero(neighbors < 0)
+    boundary[faces[f, k]] = True
+    boundary[faces[f, (k + 1) % 3]] = True
+    D = geodesic_matrix((vertices, faces), method=geodesic_method, dtype=dtype)
+    return Shape(
+        vertices=jnp.asarray(vertices, dtype),
+        faces=jnp.asarray(faces, jnp.int32),
+        neighbors=jnp.asarray(neighbors, jnp.int32),
+        areas=jnp.asarray(vertex_areas(vertices, faces), dtype),
+        boundary=jnp.asarray(boundary),
+        geodesics=D,
+        diameter=jnp.max(D),
+        min_angle=float(triangle_angles(vertices, faces).min()),
+    )
+
+
+def load_shape(
+    source,
+    *,
+    n_vertices: int = DEFAULT_N_VERTICES,
+    threshold: float | None = None,
+    foreground: str = "auto",
+    simplify_tolerance: float = 1.0,
+    min_hole_area: float | None = None,
+    on_multiple: str = "warn",
+    geodesic_method: str = DEFAULT_METHOD,
+    dtype=jnp.float32,
+) -> Shape:
+    """Load a silhouette as a triangulated ``Shape`` with its inner geodesic distances.
+
+    Args:
+      source: an image path (PNG, GIF, BMP, PGM, TIFF, ...); a 2-D array (bool, 0/1,
+        uint8/uint16 grey, float) or (H, W, 3|4) RGB(A) image; or a polygon — an (n, 2)
+        array of xy vertices (x = column, y = row, pixel units), or a list of such rings
+        (outer boundary first, then holes).
+      n_vertices: target mesh size; the mesh has n_vertices ± 10 % vertices.
+      threshold, foreground: binarisation (see ``gmds_jax.preprocess.binarize``): default
+        mid-grey threshold, foreground polarity detected from the image border.
+      simplify_tolerance: boundary simplification in pixels (Douglas-Peucker on the
+        half-coverage contour), default 1 px.  Ignored for polygon input.
+      min_hole_area: holes smaller than this (pixels) are filled; default max(8, 0.1 % area).
+      on_multiple: several components → ``"warn"`` (default; the largest is kept), ``"error"``
+        or ``"ignore"``.
+      geodesic_method: ``"exact"`` (default) or ``"marching"``, see ``geodesic_matrix``.
+
+    Raises ``ValueError`` naming the problem for bad input (missing/unreadable file, empty or
+    full mask, too small a shape, degenerate or self-intersecting polygon, bad n_vertices).
+    """
+    if isinstance(n_vertices, bool) or not isinstance(n_vertices, (int, np.integer)):
+        raise ValueError(f"n_vertices must be an integer, got {n_vertices!r}")
+    rings = source_to_polygon(
+        source,
+        threshold=threshold,
+        foreground=foreground,
+        simplify_tolerance=simplify_tolerance,
+        min_hole_area=min_hole_area,
+        on_multiple=on_multiple,
+    )
+    vertices, faces = triangulate_polygon(rings, int(n_vertices))
+    return shape_from_mesh(vertices, faces, geodesic_method=geodesic_method, dtype=dtype)
