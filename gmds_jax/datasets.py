@@ -131,7 +131,7 @@ def articulated_shape(
     Args:
       class_name: one of ``CLASSES``.
       seed: random seed or generator (pose, rotation, reflection).
-      size: the shape's larger extent in pixels (before the margin).
+      size: the larger extent of the rest pose in pixels (other poses keep the same scale).
       rotate: random global rotation.
       reflect: mirror the shape; ``None`` (default) flips a coin.
       neck: joint width as a fraction of the child's width (smaller = more ideal joints).
@@ -146,6 +146,9 @@ def articulated_shape(
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     parts = _PARTS[class_name]
     outlines = [_part_outline(p, neck if p.parent >= 0 else 1.0) for p in parts]
+    # One pixel scale per class (from the rest pose), so all poses are isometric part by part.
+    rest = np.concatenate([_apply(T, o) for T, o in zip(_pose_transforms(parts, np.array([p.rest for p in parts])), outlines)])
+    s = size / float(np.max(rest.max(0) - rest.min(0)))
     for _ in range(max_tries):
         angles = np.array([p.rest + rng.uniform(-p.swing, p.swing) for p in parts])
         G = _rot(rng.uniform(0, 360) if rotate else 0.0)
@@ -156,7 +159,6 @@ def articulated_shape(
         world = [_apply(T[k], o) for k, o in enumerate(outlines)]
         allpts = np.concatenate(world)
         lo, hi = allpts.min(0), allpts.max(0)
-        s = size / float(np.max(hi - lo))
         margin = 4.0
         to_px = _trans(margin - s * lo[0], margin - s * lo[1]) @ np.diag([s, s, 1.0])
         H, W = (np.ceil(s * (hi - lo)) + 2 * margin + 1).astype(int)[::-1]

@@ -45,7 +45,8 @@ def _cross(u, v):
 
 
 def _in_wedge(w_out, w_in, d, tol):
-    """Direction ``d`` inside the closed interior wedge (CCW sweep from w_out to w_in).
+    """Direction ``d`` inside the closed interior wedge (CCW sweep from w_out to w_in);
+    ``tol`` is a distance: the far end may lie that far on the wrong side of a wedge side.
 
     Interior vertices have zero wedge vectors and accept every direction."""
     a = _cross(w_out, d)
@@ -109,11 +110,10 @@ def exact_geodesics(
         blocked = jnp.any(crosses, axis=-1)
         d = q[None] - p[:, None]
         dist = jnp.sqrt(jnp.sum(d * d, -1))
-        tol = 1e-5 * dist
         # Ends on the boundary: the segment must leave into the shape (e.g. not a chord
         # across a notch that touches the boundary only at its ends).
-        ok_p = _in_wedge(wedge_out[rows][:, None], wedge_in[rows][:, None], d, tol)
-        ok_q = _in_wedge(wedge_out[cols][None], wedge_in[cols][None], -d, tol)
+        ok_p = _in_wedge(wedge_out[rows][:, None], wedge_in[rows][:, None], d, line_tol)
+        ok_q = _in_wedge(wedge_out[cols][None], wedge_in[cols][None], -d, line_tol)
         return jnp.where(~blocked & ok_p & ok_q, dist, big)
 
     iu, ju = np.triu_indices(nb)
@@ -256,6 +256,9 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     vertices, faces = _as_mesh(shape)
+    # Centre in float64 before any float32 cast: rounding then depends on the shape's
+    # extent, not on where it sits in the plane (translation invariance to the last bits).
+    vertices = vertices - 0.5 * (vertices.min(0) + vertices.max(0))
     V = len(vertices)
     if method == "exact":
         chunk = chunk or 128

@@ -126,14 +126,17 @@ def validate_polygon(source) -> list[np.ndarray]:
         r = _clean_ring(r, scale)
         if len(r) < 3:
             raise ValueError(f"polygon ring {k} has {len(r)} distinct points; at least 3 are needed")
-        if abs(signed_area(r)) <= 1e-12 * scale**2:
+        spread = np.linalg.svd(r - r.mean(0), compute_uv=False)
+        if spread[1] <= 1e-12 * scale:
             raise ValueError(f"polygon ring {k} has zero area (collinear points)")
+        if not is_simple([r]):
+            raise ValueError(f"polygon ring {k} is self-intersecting")
         want_ccw = k == 0
         if (signed_area(r) > 0) != want_ccw:
             r = r[::-1].copy()
         rings.append(r)
     if not is_simple(rings):
-        raise ValueError("polygon is self-intersecting (or its holes touch each other or the outer ring)")
+        raise ValueError("polygon rings intersect: holes touch each other or the outer ring")
     for k, hole in enumerate(rings[1:], start=1):
         if not points_in_polygon(hole[:1], rings[:1])[0]:
             raise ValueError(f"hole {k} lies outside the outer ring")

@@ -1,0 +1,23 @@
+import numpy as np
+import pytest
+
+
+def regular_polygon(n: int, radius: float = 1.0, center=(0.0, 0.0), phase: float = 0.0) -> np.ndarray:
+    t = phase + 2 * np.pi * np.arange(n) / n
+    return np.stack([center[0] + radius * np.cos(t), center[1] + radius * np.sin(t)], 1)
+
+
+@pytest.fixture(scope="session")
+def horse_mask():
+    import skimage.data
+
+    from gmds_jax.preprocess import binarize
+
+    return binarize(skimage.data.horse())
+
+
+@pytest.fixture(scope="session")
+def human():
+    from gmds_jax import datasets
+
+    return datasets.articulated_shape("human", seed=3)

@@ -1,0 +1,48 @@
+"""The gmds-jax command line: help, shape, demo, errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from gmds_jax import datasets
+from gmds_jax.cli import main
+
+
+@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"]])
+def test_help(args):
+    out = subprocess.run([sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True)
+    assert "usage: gmds-jax" in out.stdout
+
+
+def test_shape_command_writes_a_plot(tmp_path, capsys):
+    art = datasets.articulated_shape("antler", seed=2)
+    img = tmp_path / "antler.png"
+    Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(img)
+    out = tmp_path / "fig.png"
+    assert main(["shape", str(img), "--plot", str(out), "--n-vertices", "300", "--samples", "20"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert abs(info["vertices"] / 300 - 1) <= 0.1 and info["area"] > 0
+    assert out.stat().st_size > 10_000
+    with Image.open(out) as im:
+        assert im.size[0] > 200
+
+
+def test_shape_command_bad_input(tmp_path, capsys):
+    assert main(["shape", str(tmp_path / "missing.png")]) == 2
+    assert "no such image file" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+@pytest.mark.slow
+def test_demo_writes_report(tmp_path):
+    assert main(["demo", "--out", str(tmp_path), "--n-vertices", "300"]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert [r["class"] for r in report["shapes"]] == list(datasets.CLASSES)
+    for r in report["shapes"]:
+        assert r["voronoi_area_sum"] == pytest.approx(r["mesh_area"], rel=1e-4)
+        assert r["mesh_area"] == pytest.approx(r["mask_pixels"], rel=0.02)
+    assert (tmp_path / "shapes.png").stat().st_size > 10_000

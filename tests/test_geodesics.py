@@ -1,0 +1,175 @@
+"""Geodesic matrices against analytic inner distances, invariances, and compile reuse."""
+
+import numpy as np
+import pytest
+
+import gmds_jax as gj
+from gmds_jax.geometry import geodesics as geo
+from gmds_jax.preprocess import triangulate_polygon, validate_polygon
+
+from .conftest import regular_polygon
+
+
+def _mesh(rings, n):
+    return triangulate_polygon(validate_polygon(rings), n)
+
+
+def _euclid(v):
+    return np.linalg.norm(v[:, None] - v[None], axis=-1)
+
+
+def _rel_err(d, ref, diameter):
+    far = ref > 0.02 * diameter
+    return np.abs(d - ref)[far] / ref[far]
+
+
+@pytest.mark.parametrize("poly", [regular_polygon(12, 50.0), np.array([[0.0, 0], [80, 0], [80, 30], [0, 30]])])
+def test_convex_shapes_geodesics_are_euclidean(poly):
+    v, f = _mesh(poly, 300)
+    ref = _euclid(v)
+    exact = np.asarray(gj.geodesic_matrix((v, f), method="exact"))
+    np.testing.assert_allclose(exact, ref, rtol=1e-5, atol=1e-4)
+    march = np.asarray(gj.geodesic_matrix((v, f), method="marching"))
+    err = _rel_err(march, ref, ref.max())
+    assert err.mean() < 0.005 and np.percentile(err, 99) < 0.03
+    assert np.all(march >= ref - 1e-3)  # a path in the shape is never shorter than the segment
+
+
+def _l_shape_reference(v, s):
+    """Inner distance in the L-shape [0,2s]² minus the notch (s,2s)²: straight if the segment
+    misses the notch, else through the reflex corner (s, s)."""
+    c = np.array([s, s])
+    t = np.linspace(0.0, 1.0, 400)
+    p, q = v[:, None, None, :], v[None, :, None, :]
+    path = p + t[None, None, :, None] * (q - p)
+    hits = np.any((path[..., 0] > s + 1e-9) & (path[..., 1] > s + 1e-9), axis=-1)
+    via = np.linalg.norm(v - c, axis=1)
+    return np.where(hits, via[:, None] + via[None], _euclid(v))
+
+
+def test_l_shape_bends_at_the_reflex_corner():
+    s = 40.0
+    poly = np.array([[0, 0], [2 * s, 0], [2 * s, s], [s, s], [s, 2 * s], [0, 2 * s]])
+    v, f = _mesh(poly, 350)
+    ref = _l_shape_reference(v, s)
+    exact = np.asarray(gj.geodesic_matrix((v, f)))
+    # the sampled reference misjudges only grazing segments, where both answers agree
+    np.testing.assert_allclose(exact, ref, rtol=2e-4, atol=1e-3)
+    assert np.any(ref > 1.05 * _euclid(v))  # the test really exercises bent paths
+    err = _rel_err(np.asarray(gj.geodesic_matrix((v, f), method="marching")), ref, ref.max())
+    assert err.mean() < 0.005 and np.percentile(err, 99) < 0.03
+
+
+def test_slit_square_goes_around_the_slit_tip():
+    # square with a thin slit from the top edge down to the middle
+    s, w = 60.0, 1.0
+    poly = np.array([[0, 0], [s, 0], [s, s], [s / 2 + w, s], [s / 2 + w, s / 2], [s / 2 - w, s / 2], [s / 2 - w, s], [0, s]])
+    v, f = _mesh(poly, 500)
+    D = np.asarray(gj.geodesic_matrix((v, f)))
+    a = np.argmin(np.linalg.norm(v - [s / 2 - 10, s - 5], axis=1))
+    b = np.argmin(np.linalg.norm(v - [s / 2 + 10, s - 5], axis=1))
+    tips = np.array([[s / 2 - w, s / 2], [s / 2 + w, s / 2]])
+    expected = np.linalg.norm(v[a] - tips[0]) + 2 * w + np.linalg.norm(tips[1] - v[b])
+    assert D[a, b] == pytest.approx(expected, rel=1e-4)
+
+
+def _annulus_reference(v, r):
+    rho = np.linalg.norm(v, axis=1)
+    ang = np.arctan2(v[:, 1], v[:, 0])
+    theta = np.abs((ang[:, None] - ang[None] + np.pi) % (2 * np.pi) - np.pi)
+    alpha = np.arccos(np.clip(r / rho, -1, 1))
+    tangent = np.sqrt(np.maximum(rho**2 - r**2, 0))
+    wrap = alpha[:, None] + alpha[None]
+    around = tangent[:, None] + tangent[None] + r * (theta - wrap)
+    return np.where(theta > wrap, around, _euclid(v))
+
+
+def test_annulus_tangent_plus_arc():
+    R, r = 50.0, 18.0
+    rings = [regular_polygon(160, R), regular_polygon(200, r)[::-1]]
+    v, f = _mesh(rings, 900)
+    D = np.asarray(gj.geodesic_matrix((v, f)))
+    ref = _annulus_reference(v, r)
+    # the hole is a 200-gon inscribed in the circle: paths hug it within ~0.02 %
+    err = _rel_err(D, ref, ref.max())
+    assert err.max() < 0.004 and err.mean() < 0.001
+    assert np.any(ref > 1.2 * _euclid(v))
+    err_m = _rel_err(np.asarray(gj.geodesic_matrix((v, f), method="marching")), ref, ref.max())
+    assert err_m.mean() < 0.006
+
+
+def test_rigid_motion_invariance_of_the_matrix(human):
+    shape = gj.load_shape(human.mask, n_vertices=500)
+    v = np.asarray(shape.vertices, dtype=np.float64)
+    f = np.asarray(shape.faces)
+    t = np.radians(37.0)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    moved = v @ rot.T + [250.0, -90.0]
+    for method in geo.METHODS:
+        d0 = np.asarray(gj.geodesic_matrix((v, f), method=method))
+        d1 = np.asarray(gj.geodesic_matrix((moved, f), method=method))
+        np.testing.assert_allclose(d1, d0, rtol=2e-4, atol=2e-3)
+        d2 = np.asarray(gj.geodesic_matrix((moved * [-1, 1], f[:, ::-1]), method=method))  # reflection
+        np.testing.assert_allclose(d2, d0, rtol=2e-4, atol=2e-3)
+
+
+def test_invariance_to_moving_the_input_polygon():
+    """Re-meshing a rotated, translated polygon keeps the inner distances between its corners."""
+    s = 30.0
+    poly = np.array([[0, 0], [3 * s, 0], [3 * s, s], [s, s], [s, 2 * s], [2 * s, 3 * s], [0, 3 * s]])
+    t = np.radians(71.0)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    moved = poly @ rot.T + [-40.0, 500.0]
+
+    def corner_distances(p):
+        shape = gj.load_shape(p, n_vertices=400)
+        v = np.asarray(shape.vertices)
+        idx = [int(np.argmin(np.linalg.norm(v - c, axis=1))) for c in p]
+        return np.asarray(shape.geodesics)[np.ix_(idx, idx)]
+
+    np.testing.assert_allclose(corner_distances(moved), corner_distances(poly), rtol=1e-4, atol=1e-3)
+
+
+def test_matrix_properties_and_marching_agreement(human):
+    shape = gj.load_shape(human.mask, n_vertices=600)
+    D = np.asarray(shape.geodesics)
+    assert np.array_equal(D, D.T) and np.all(np.diag(D) == 0) and np.all(np.isfinite(D))
+    # triangle inequality on random triples
+    i, j, k = np.random.default_rng(0).integers(0, len(D), (3, 3000))
+    assert np.all(D[i, k] <= D[i, j] + D[j, k] + 1e-3)
+    assert np.all(D >= _euclid(np.asarray(shape.vertices)) - 1e-3)
+    march = np.asarray(gj.geodesic_matrix(shape, method="marching"))
+    err = _rel_err(march, D, D.max())
+    assert err.mean() < 0.005 and np.percentile(err, 99) < 0.03
+
+
+def test_padding_does_not_change_the_result(human):
+    shape = gj.load_shape(human.mask, n_vertices=300)
+    d128 = np.asarray(gj.geodesic_matrix(shape, chunk=128))
+    d256 = np.asarray(gj.geodesic_matrix(shape, chunk=256))  # 256 rows of padding more
+    np.testing.assert_array_equal(d128, d256)
+    m64 = np.asarray(gj.geodesic_matrix(shape, method="marching", chunk=64))
+    m32 = np.asarray(gj.geodesic_matrix(shape, method="marching", chunk=32))
+    np.testing.assert_allclose(m64, m32, rtol=0, atol=0)
+
+
+def test_no_retracing_at_the_same_padded_size():
+    v1, f1 = _mesh(regular_polygon(16, 40.0), 200)
+    v2, f2 = _mesh(regular_polygon(15, 45.0, phase=0.1), 220)
+    gj.geodesic_matrix((v1, f1))
+    before = geo.exact_geodesics._cache_size()
+    gj.geodesic_matrix((v2, f2))
+    gj.geodesic_matrix((v1 + 3.0, f1))
+    assert geo.exact_geodesics._cache_size() == before
+
+
+def test_bad_mesh_input():
+    v, f = _mesh(regular_polygon(8, 10.0), 60)
+    with pytest.raises(ValueError, match="method"):
+        gj.geodesic_matrix((v, f), method="dijkstra")
+    with pytest.raises(ValueError, match="NaN"):
+        gj.geodesic_matrix((np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f))
+    with pytest.raises(ValueError, match="out of range"):
+        gj.geodesic_matrix((v, f + len(v)))
+    with pytest.raises(ValueError, match=r"\(V, 2\)"):
+        gj.geodesic_matrix((v[:, :1], f))

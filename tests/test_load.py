@@ -1,0 +1,131 @@
+"""Loading silhouettes: binarisation, polarity, components, holes, and bad input."""
+
+import warnings
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import gmds_jax as gj
+from gmds_jax.preprocess import binarize
+
+
+def _disk_mask(h=60, w=70, r=20, cy=30, cx=35):
+    yy, xx = np.mgrid[:h, :w]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
+
+
+def test_horse_mesh_size_and_area(horse_mask):
+    shape = gj.load_shape(horse_mask, n_vertices=1200)
+    assert abs(shape.n_vertices / 1200 - 1) <= 0.10
+    # vertex areas sum to the shape's area (pixel count) within 1 %
+    assert abs(float(shape.area) / horse_mask.sum() - 1) < 0.01
+    assert shape.min_angle > 5.0
+    assert shape.geodesics.shape == (shape.n_vertices,) * 2
+    assert float(shape.diameter) == pytest.approx(float(np.max(shape.geodesics)))
+
+
+@pytest.mark.parametrize("kind", ["bool", "01", "uint8", "uint16", "rgb", "rgba", "float", "antialiased", "three_level", "inverted"])
+def test_binarize_encodings_agree(kind):
+    mask = _disk_mask()
+    grey = np.where(mask, 0, 255).astype(np.uint8)  # black on white
+    image = {
+        "bool": mask,
+        "01": mask.astype(np.int64),
+        "uint8": grey,
+        "uint16": grey.astype(np.uint16) * 257,
+        "rgb": np.repeat(grey[..., None], 3, axis=2),
+        "rgba": np.dstack([np.zeros_like(grey)] * 3 + [np.where(mask, 255, 0).astype(np.uint8)]),
+        "float": grey / 255.0,
+        "inverted": 255 - grey,  # white on black (MPEG-7 style)
+    }.get(kind)
+    if kind == "antialiased":  # grey ramp across the edge, half coverage at the true boundary
+        yy, xx = np.mgrid[:60, :70]
+        d = np.sqrt((yy - 30) ** 2 + (xx - 35) ** 2) - 20
+        image = (np.clip(d + 0.5, 0, 1) * 255).astype(np.uint8)
+    if kind == "three_level":  # background, shape, and a mid-grey outline ring
+        image = grey.copy()
+        ring = _disk_mask(r=20) & ~_disk_mask(r=18)
+        image[ring] = 100
+    out = binarize(image)
+    assert np.mean(out != mask) < 0.02
+
+
+def test_palette_and_files(tmp_path):
+    mask = _disk_mask()
+    img = Image.fromarray(np.where(mask, 0, 255).astype(np.uint8)).convert("P")
+    for ext in ("png", "gif", "bmp", "tiff"):
+        path = tmp_path / f"disk.{ext}"
+        img.save(path)
+        shape = gj.load_shape(str(path), n_vertices=200)
+        assert abs(float(shape.area) / mask.sum() - 1) < 0.02
+    Image.fromarray(np.where(mask, 0, 255).astype(np.uint8)).save(tmp_path / "disk.pgm")
+    assert gj.load_shape(tmp_path / "disk.pgm", n_vertices=200).n_vertices > 150
+
+
+def test_largest_component_kept_with_warning():
+    mask = _disk_mask(w=120) | _disk_mask(w=120, r=8, cx=100)
+    with pytest.warns(UserWarning, match="2 connected components"):
+        shape = gj.load_shape(mask, n_vertices=200)
+    assert float(np.max(shape.vertices[:, 0])) < 60
+    with pytest.raises(ValueError, match="connected components"):
+        gj.load_shape(mask, n_vertices=200, on_multiple="error")
+
+
+def test_holes_stay_holes():
+    mask = _disk_mask(r=25) & ~_disk_mask(r=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        shape = gj.load_shape(mask, n_vertices=400)
+    v = np.asarray(shape.vertices)
+    assert np.all(np.linalg.norm(v - [35, 30], axis=1) > 9.0)  # no vertex inside the hole
+    # opposite points across the hole: the inner distance goes around it
+    a = np.argmin(np.linalg.norm(v - [35 - 17, 30], axis=1))
+    b = np.argmin(np.linalg.norm(v - [35 + 17, 30], axis=1))
+    rho_a, rho_b = np.linalg.norm(v[a] - [35, 30]), np.linalg.norm(v[b] - [35, 30])
+    r = 10.5  # the half-coverage contour of the removed pixels (distance <= 10)
+    tangents = np.sqrt(rho_a**2 - r**2) + np.sqrt(rho_b**2 - r**2)
+    around = tangents + r * (np.pi - np.arccos(r / rho_a) - np.arccos(r / rho_b))
+    assert float(shape.geodesics[a, b]) == pytest.approx(around, rel=0.03)
+    assert around > 1.15 * np.linalg.norm(v[a] - v[b])
+
+
+BAD = {
+    "missing file": ("/nonexistent/shape.png", "no such image file"),
+    "empty mask": (np.zeros((40, 40), bool), "single grey level"),
+    "all foreground": (np.ones((40, 40), bool), "single grey level"),
+    "too small": (_disk_mask(r=2), "too small to mesh.*minimum is"),
+    "two points": (np.array([[0.0, 0], [1, 1]]), "at least 3"),
+    "collinear": (np.array([[0.0, 0], [1, 1], [2, 2]]), "zero area"),
+    "self-intersecting": (np.array([[0.0, 0], [10, 10], [10, 0], [0, 10]]), "self-intersecting"),
+    "nan": (np.array([[0.0, 0], [10, np.nan], [0, 10]]), "NaN"),
+    "inf": (np.array([[0.0, 0], [10, np.inf], [0, 10]]), "NaN or infinite"),
+    "grey photo": (np.random.default_rng(0).integers(0, 256, (50, 50)).astype(np.uint8), "not a binary silhouette"),
+    "3-d array": (np.zeros((4, 4, 4, 4)), "source must be"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_clear_errors(case):
+    source, message = BAD[case]
+    with pytest.raises(ValueError, match=message):
+        gj.load_shape(source, n_vertices=100)
+
+
+def test_unreadable_file(tmp_path):
+    path = tmp_path / "broken.png"
+    path.write_bytes(b"this is not an image")
+    with pytest.raises(ValueError, match="cannot read"):
+        gj.load_shape(path)
+
+
+@pytest.mark.parametrize("n", [0, 5, 10**7, 2.5, True])
+def test_n_vertices_out_of_range(n):
+    with pytest.raises(ValueError, match="n_vertices"):
+        gj.load_shape(_disk_mask(), n_vertices=n)
+
+
+def test_hole_outside_outer_ring():
+    square = np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]])
+    with pytest.raises(ValueError, match="outside the outer ring"):
+        gj.load_shape([square, square + 20], n_vertices=100)
