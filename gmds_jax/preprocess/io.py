@@ -53,8 +53,9 @@ def _to_grey(image: np.ndarray) -> np.ndarray:
         return a.astype(np.float64)
     if a.ndim != 3 or a.shape[2] not in (2, 3, 4):
         raise ValueError(f"expected a 2-D grey image or (H, W, 3|4) colour image, got shape {a.shape}")
+    # full scale ("opaque" for alpha, "white" for compositing)
+    top = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(a.dtype, max(1.0, float(a.max())))
     a = a.astype(np.float64)
-    top = 65535.0 if np.asarray(image).dtype == np.uint16 else (255.0 if np.asarray(image).dtype == np.uint8 else max(1.0, a.max()))
     channels = a.shape[2]
     if channels in (2, 4):  # grey+alpha / RGBA: composite over white, so transparent = background
         alpha = a[..., -1] / top
