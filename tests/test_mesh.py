@@ -66,7 +66,9 @@ def test_articulated_shapes_mesh_validly(name, seed):
     rings, _ = mask_to_polygon(art.mask)
     v, f = triangulate_polygon(rings, 600)
     check_mesh(rings, v, f, 600)
-    assert polygon_area(rings) == pytest.approx(art.mask.sum(), rel=0.02)
+    # 1-px simplification moves the outline of these thin (10-20 px wide) parts by a
+    # fraction of a pixel: the polygon's area stays within 3 % of the pixel count
+    assert polygon_area(rings) == pytest.approx(art.mask.sum(), rel=0.03)
 
 
 def test_polygon_with_hole():
