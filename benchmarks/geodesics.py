@@ -29,6 +29,7 @@ import skimage.data  # noqa: E402
 from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
 from gmds_jax.geometry import geodesics as geo  # noqa: E402
+from gmds_jax.geometry.mesh import face_edges  # noqa: E402
 from gmds_jax.preprocess import binarize, mask_to_polygon, triangulate_polygon  # noqa: E402
 
 
@@ -63,7 +64,7 @@ def numpy_peak(fn):
 
 
 def edge_graph(v, f):
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = face_edges(f)
     w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
     g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
     return g.maximum(g.T)

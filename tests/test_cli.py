@@ -32,9 +32,27 @@ def test_shape_command_writes_a_plot(tmp_path, capsys):
 
 
 def test_shape_command_bad_input(tmp_path, capsys):
-    assert main(["shape", str(tmp_path / "missing.png")]) == 2
+    assert main(["shape", str(tmp_path / "missing.png"), "--plot", str(tmp_path / "fig.png")]) == 2
     assert "no such image file" in capsys.readouterr().err
-    assert not list(tmp_path.iterdir())  # nothing half-written
+    assert not list(tmp_path.iterdir())  # no figure for a failed run
+
+
+def test_files_are_written_completely_or_not_at_all(tmp_path):
+    from gmds_jax._files import atomic_path
+
+    target = tmp_path / "out" / "report.json"
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            with open(tmp, "w") as fh:
+                fh.write('{"half": ')
+            raise RuntimeError("interrupted while writing")
+    assert not target.exists() and not list(target.parent.iterdir())  # no partial file, no temp left
+    target.write_text("old")
+    with atomic_path(target) as tmp:
+        with open(tmp, "w") as fh:
+            fh.write("new")
+        assert target.read_text() == "old"  # replaced only once the write has finished
+    assert target.read_text() == "new" and len(list(target.parent.iterdir())) == 1
 
 
 @pytest.mark.slow

@@ -146,11 +146,14 @@ def test_matrix_properties_and_marching_agreement(human):
 def test_padding_does_not_change_the_result(human):
     shape = gj.load_shape(human.mask, n_vertices=300)
     d128 = np.asarray(gj.geodesic_matrix(shape, chunk=128))
-    d256 = np.asarray(gj.geodesic_matrix(shape, chunk=256))  # 256 rows of padding more
+    d256 = np.asarray(gj.geodesic_matrix(shape, chunk=256))
+    assert geo._bucket(shape.n_vertices, 128) != geo._bucket(shape.n_vertices, 256)
     np.testing.assert_array_equal(d128, d256)
+    # marching pads the sources to a multiple of chunk: 320 vs 400 rows here
     m64 = np.asarray(gj.geodesic_matrix(shape, method="marching", chunk=64))
-    m32 = np.asarray(gj.geodesic_matrix(shape, method="marching", chunk=32))
-    np.testing.assert_allclose(m64, m32, rtol=0, atol=0)
+    m100 = np.asarray(gj.geodesic_matrix(shape, method="marching", chunk=100))
+    assert geo._bucket(shape.n_vertices, 64) != geo._bucket(shape.n_vertices, 100)
+    np.testing.assert_array_equal(m64, m100)
 
 
 def test_no_retracing_at_the_same_padded_size():

@@ -242,9 +242,9 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
 
     Args:
       shape: a ``Shape`` or a ``(vertices (V, 2), faces (F, 3))`` tuple.
-      method: ``"exact"`` (default: exact inner distances of the polygon — the most accurate,
-        and faster than scipy's Dijkstra on the mesh edges from ~1000 vertices up) or ``"marching"`` (FMM-like triangle
-        updates; works on any triangle mesh).
+      method: ``"exact"`` (default: exact inner distances of the polygon — the most
+        accurate, and faster than scipy's Dijkstra on the mesh edges from ~1000 vertices
+        up) or ``"marching"`` (FMM-like triangle updates; works on any triangle mesh).
       dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
       chunk: sources per vectorised block (exact: tile side, memory ∝ chunk² · E; marching:
         sources per batch, memory ∝ chunk · V · degree).

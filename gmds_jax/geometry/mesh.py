@@ -9,6 +9,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 __all__ = [
     "Shape",
+    "face_edges",
+    "signed_double_areas",
     "face_neighbors",
     "vertex_areas",
     "boundary_loops",
@@ -54,6 +56,17 @@ class Shape(eqx.Module):
         )
 
 
+def face_edges(faces: np.ndarray) -> np.ndarray:
+    """(3F, 2) directed edges (faces[f, k], faces[f, k+1]), edge-major: all k=0 first."""
+    return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+
+
+def signed_double_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) twice the signed area of each triangle (positive when counter-clockwise)."""
+    p = vertices[faces]
+    return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+
+
 def face_neighbors(faces: np.ndarray) -> np.ndarray:
     """(F, 3) index of the face across edge (faces[f, k], faces[f, k+1]); -1 on the boundary.
 
@@ -79,10 +92,8 @@ def face_neighbors(faces: np.ndarray) -> np.ndarray:
 
 def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V,) barycentric vertex areas: each triangle gives a third of its area to each corner."""
-    p = vertices[faces]
-    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
     out = np.zeros(len(vertices))
-    np.add.at(out, faces.ravel(), np.repeat(np.abs(cross) / 6.0, 3))
+    np.add.at(out, faces.ravel(), np.repeat(np.abs(signed_double_areas(vertices, faces)) / 6.0, 3))
     return out
 
 

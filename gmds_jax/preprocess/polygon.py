@@ -41,15 +41,18 @@ def ring_edges(rings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return starts, ends
 
 
-def points_in_polygon(points: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
+def points_in_polygon(points: np.ndarray, rings: list[np.ndarray], chunk: int = 2048) -> np.ndarray:
     """Even-odd point-in-polygon test, (n,) bool; holes count as outside."""
     a, b = ring_edges(rings)
-    px, py = points[:, 0:1], points[:, 1:2]
     ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-    straddles = (ay > py) != (by > py)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
-    return (np.sum(straddles & (px < x_cross), axis=1) % 2) == 1
+    out = np.empty(len(points), dtype=bool)
+    for s in range(0, len(points), chunk):  # memory ∝ chunk · E
+        px, py = points[s : s + chunk, 0:1], points[s : s + chunk, 1:2]
+        straddles = (ay > py) != (by > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
+        out[s : s + chunk] = (np.sum(straddles & (px < x_cross), axis=1) % 2) == 1
+    return out
 
 
 def segments_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -60,44 +63,34 @@ def segments_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
 
 
-def _proper_crossings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(E, E) bool: segments i and j cross or overlap, ignoring shared endpoints of neighbours."""
+def _orient(p, q, r):
+    return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
 
-    def orient(p, q, r):
-        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
 
-    A, B = a[:, None], b[:, None]
+def _crossings(a: np.ndarray, b: np.ndarray, rows: slice) -> np.ndarray:
+    """(len(rows), E) bool: segment i in ``rows`` crosses or overlaps segment j
+    (touching at shared endpoints of neighbours does not count)."""
+    A, B = a[rows, None], b[rows, None]
     C, D = a[None], b[None]
-    d1, d2 = orient(A, B, C), orient(A, B, D)
-    d3, d4 = orient(C, D, A), orient(C, D, B)
+    d1, d2 = _orient(A, B, C), _orient(A, B, D)
+    d3, d4 = _orient(C, D, A), _orient(C, D, B)
     cross = (d1 * d2 < 0) & (d3 * d4 < 0)
-    # Collinear overlap (both orientations zero and projections overlap).
-    collinear = (d1 == 0) & (d2 == 0)
-    ab = b - a
+    # Collinear overlap: both orientations zero and the projections overlap.
+    ab = (B - A)[..., 0, :]
     t_c = np.sum((C - A) * ab[:, None], -1)
     t_d = np.sum((D - A) * ab[:, None], -1)
     len2 = np.sum(ab * ab, -1)[:, None]
     lo, hi = np.minimum(t_c, t_d), np.maximum(t_c, t_d)
-    overlap = collinear & (hi > 0) & (lo < len2) & ~np.eye(len(a), dtype=bool)
+    overlap = (d1 == 0) & (d2 == 0) & (hi > 0) & (lo < len2)
+    i = np.arange(rows.start, min(rows.stop, len(a)))
+    overlap[i - rows.start, i] = False  # a segment trivially overlaps itself
     return cross | overlap
 
 
-def is_simple(rings: list[np.ndarray]) -> bool:
+def is_simple(rings: list[np.ndarray], chunk: int = 512) -> bool:
     """True when no two edges of the polygon (any rings) cross or overlap."""
     a, b = ring_edges(rings)
-    if len(a) > 4000:  # O(E²) memory; chunk rows
-        return all(not _chunk_crossings(a, b, i) for i in range(0, len(a), 512))
-    return not _proper_crossings(a, b).any()
-
-
-def _chunk_crossings(a, b, start):
-    sub = slice(start, start + 512)
-    aa = np.concatenate([a[sub], a])
-    bb = np.concatenate([b[sub], b])
-    c = _proper_crossings(aa, bb)[: len(a[sub]), len(a[sub]) :]
-    idx = np.arange(len(a[sub]))
-    c[idx, start + idx] = False
-    return c.any()
+    return not any(_crossings(a, b, slice(s, s + chunk)).any() for s in range(0, len(a), chunk))
 
 
 def _clean_ring(ring: np.ndarray, scale: float) -> np.ndarray:

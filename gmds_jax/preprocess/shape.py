@@ -18,20 +18,22 @@ __all__ = ["load_shape", "shape_from_mesh", "source_to_polygon"]
 DEFAULT_N_VERTICES = 1000
 
 
-def _is_polygon(source) -> bool:
-    """(n, 2) arrays are polygons (an image two pixels wide is too small to mesh anyway);
-    so are lists whose first item is such an array (outer ring, then holes)."""
+def _as_polygon(source):
+    """``source`` as polygon rings for ``validate_polygon``, or None if it is not a polygon.
+
+    (n, 2) arrays and lists of points are one ring (an image two pixels wide is too small to
+    mesh anyway); a list of (n, 2) arrays is the outer ring followed by holes."""
     if isinstance(source, np.ndarray):
-        return source.ndim == 2 and source.shape[1] == 2
-    if isinstance(source, (list, tuple)) and len(source) > 0:
-        if all(isinstance(r, np.ndarray) and r.ndim == 2 and r.shape[1] == 2 for r in source):
-            return True  # list of rings
-        try:
-            arr = np.asarray(source, dtype=np.float64)
-        except (ValueError, TypeError):
-            return False
-        return arr.ndim == 2 and arr.shape[1] == 2
-    return False
+        return source if source.ndim == 2 and source.shape[1] == 2 else None
+    if not isinstance(source, (list, tuple)) or len(source) == 0:
+        return None
+    if all(isinstance(r, np.ndarray) and r.ndim == 2 and r.shape[1] == 2 for r in source):
+        return list(source)
+    try:
+        arr = np.asarray(source, dtype=np.float64)
+    except (ValueError, TypeError):
+        return None
+    return arr if arr.ndim == 2 and arr.shape[1] == 2 else None
 
 
 def source_to_polygon(
@@ -44,13 +46,10 @@ def source_to_polygon(
     on_multiple: str = "warn",
 ) -> list[np.ndarray]:
     """The validated polygon rings (outer CCW, holes CW) of an image path, array or polygon."""
-    if isinstance(source, (str, os.PathLike)):
-        source = read_image(source)
-    elif _is_polygon(source):
-        if isinstance(source, (list, tuple)) and not isinstance(source[0], np.ndarray):
-            source = np.asarray(source, dtype=np.float64)
-        return validate_polygon(source)
-    image = np.asarray(source)
+    polygon = None if isinstance(source, (str, os.PathLike)) else _as_polygon(source)
+    if polygon is not None:
+        return validate_polygon(polygon)
+    image = read_image(source) if isinstance(source, (str, os.PathLike)) else np.asarray(source)
     if image.ndim not in (2, 3) or image.dtype == object:
         raise ValueError(
             "source must be an image path, a 2-D mask/grey image, an (H, W, 3|4) colour image, "

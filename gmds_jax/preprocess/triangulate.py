@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
+from ..geometry.mesh import face_edges, signed_double_areas
 from .polygon import points_in_polygon, polygon_area, ring_edges, segments_distance
 
 __all__ = ["triangulate_polygon", "triangle_angles", "MIN_VERTICES", "MAX_VERTICES"]
@@ -54,17 +55,22 @@ def _hex_lattice(rings: list[np.ndarray], h: float) -> np.ndarray:
     return pts
 
 
-def _boundary_clearance(points: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
-    a, b = ring_edges(rings)
+def _row_min(fn, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Row minimum of the (n, m) matrix ``fn(points)``, evaluated in row chunks (bounded memory)."""
     out = np.empty(len(points))
-    for s in range(0, len(points), 2048):  # bounded memory
-        out[s : s + 2048] = segments_distance(points[s : s + 2048], a, b).min(axis=1)
+    for s in range(0, len(points), chunk):
+        out[s : s + chunk] = fn(points[s : s + chunk]).min(axis=1, initial=np.inf)
     return out
 
 
+def _boundary_clearance(points: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
+    """(n,) distance from each point to the polygon boundary."""
+    a, b = ring_edges(rings)
+    return _row_min(lambda p: segments_distance(p, a, b), points)
+
+
 def _edge_set(simplices: np.ndarray) -> set[tuple[int, int]]:
-    e = np.concatenate([simplices[:, [0, 1]], simplices[:, [1, 2]], simplices[:, [2, 0]]])
-    e.sort(axis=1)
+    e = np.sort(face_edges(simplices), axis=1)
     return set(map(tuple, e.tolist()))
 
 
@@ -94,9 +100,9 @@ def _conforming_delaunay(rings: list[np.ndarray], interior: np.ndarray, max_spli
         # it out of the Delaunay triangulation: drop them.
         a, b = ring_edges(rings)
         mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-        if len(interior):
-            d = np.linalg.norm(interior[:, None] - mid[None], axis=-1)
-            interior = interior[~np.any(d < 1.05 * rad[None], axis=1)]
+        # (distance to the circle's centre) / radius < 1.05 means inside, with a margin
+        ratio = _row_min(lambda p: np.linalg.norm(p[:, None] - mid[None], axis=-1) / rad[None], interior)
+        interior = interior[ratio >= 1.05]
     raise ValueError("could not make a conforming triangulation: the polygon is too thin for this resolution")
 
 
@@ -124,10 +130,8 @@ def triangle_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def _inside_faces(pts: np.ndarray, simplices: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
     """Triangles inside the shape, counter-clockwise, none degenerate."""
-    p = pts[simplices]
-    faces = simplices[points_in_polygon(p.mean(axis=1), rings)]
-    p = pts[faces]
-    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    faces = simplices[points_in_polygon(pts[simplices].mean(axis=1), rings)]
+    cross = signed_double_areas(pts, faces)
     faces = np.where((cross < 0)[:, None], faces[:, [0, 2, 1]], faces)
     return faces[np.abs(cross) > 1e-12 * np.abs(cross).max()]
 
@@ -135,7 +139,7 @@ def _inside_faces(pts: np.ndarray, simplices: np.ndarray, rings: list[np.ndarray
 def _smooth(pts, faces, n_boundary, rings, h):
     """One Laplacian pass over interior points; moves that leave the shape's interior
     (or come closer than 0.3 h to the boundary) are undone."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = face_edges(faces)
     n = len(pts)
     acc = np.zeros((n, 2))
     deg = np.zeros(n)
@@ -165,11 +169,11 @@ def _mesh_once(rings: list[np.ndarray], h: float):
     interior = _hex_lattice(rings, h)
     if len(interior):
         interior = interior[_boundary_clearance(interior, rings) >= _CLEARANCE * h]
-    boundary, interior, pts, simplices = _conforming_delaunay(boundary, interior)
+    boundary, _, pts, simplices = _conforming_delaunay(boundary, interior)
     n_boundary = sum(len(r) for r in boundary)
     for _ in range(_SMOOTHING_PASSES):
         pts = _smooth(pts, _inside_faces(pts, simplices, rings), n_boundary, rings, h)
-        boundary, interior, pts, simplices = _conforming_delaunay(boundary, pts[n_boundary:])
+        boundary, _, pts, simplices = _conforming_delaunay(boundary, pts[n_boundary:])
         n_boundary = sum(len(r) for r in boundary)
     return _compact(pts, _inside_faces(pts, simplices, rings))
 
