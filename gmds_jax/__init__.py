@@ -4,9 +4,13 @@ Bronstein, Bronstein, Bruckstein & Kimmel, "Analysis of Two-Dimensional Non-Rigi
 IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial similarity.
 """
 
-from . import datasets
+from . import datasets, metrics
+from .distances import GHResult, canonical_form, canonical_forms_distance, gromov_hausdorff, smooth_distance
 from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, geodesic_matrix, voronoi_areas, voronoi_cells
+from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
+from .problems import Sampled, sampled
+from .solvers.gh import GMDSOptions
 
 __version__ = "0.1.0"
 
@@ -22,5 +26,15 @@ __all__ = [
     "farthest_point_sampling",
     "voronoi_areas",
     "voronoi_cells",
+    "Sampled",
+    "sampled",
+    "GMDSOptions",
+    "GHResult",
+    "gromov_hausdorff",
+    "canonical_forms_distance",
+    "canonical_form",
+    "smooth_distance",
+    "pairwise_distances",
     "datasets",
+    "metrics",
 ]

@@ -1,0 +1,187 @@
+"""Shape distances: Gromov-Hausdorff by GMDS (§3.3, §6.6), canonical forms (§3.2), and the
+smooth GMDS stress for gradients.
+
+``gromov_hausdorff`` and ``canonical_forms_distance`` take ``Shape``s (from ``load_shape``) or
+already prepared ``Sampled`` shapes.  Distances are in the shapes' units; d_GH is not scale
+invariant (``pairwise_distances`` normalises to unit area by default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+
+import equinox as eqx
+import jax
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .geometry.mesh import Shape
+from .losses import check_loss
+from .problems import Sampled, bucket_size, check_pair, pad_sampled, sampled
+from .solvers.embedding import points_xy
+from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
+from .solvers.mds import rigid_hausdorff, smacof
+
+__all__ = ["GHResult", "gromov_hausdorff", "canonical_forms_distance", "canonical_form", "smooth_distance", "gmds_options"]
+
+VERTEX_BUCKET = 256
+FACE_BUCKET = 512
+FAN_BUCKET = 4
+
+
+class GHResult(eqx.Module):
+    """Result of ``gromov_hausdorff``.
+
+    Attributes:
+      distance: ½·max{dis f, dis g, dis(f, g)} (eq. 38), evaluated exactly on the final maps.
+      dis_f, dis_g, dis_fg: the three distortions.
+      stress: Σ μ_i μ_j r² over the three families of terms (eq. 40 with unit weights).
+      points_a: (N, 2) xy of the samples on a; f_points: (N, 2) their images on b.
+      points_b: (M, 2) samples on b; g_points: (M, 2) their images on a.
+      samples_a, samples_b: vertex indices of the samples.
+      f_triangles (N,), f_barycentric (N, 3): the images on b's mesh; g_* likewise on a.
+    """
+
+    distance: Float[Array, ""]
+    dis_f: Float[Array, ""]
+    dis_g: Float[Array, ""]
+    dis_fg: Float[Array, ""]
+    stress: Float[Array, ""]
+    points_a: Float[Array, "N 2"]
+    f_points: Float[Array, "N 2"]
+    points_b: Float[Array, "M 2"]
+    g_points: Float[Array, "M 2"]
+    samples_a: Int[Array, " N"]
+    samples_b: Int[Array, " M"]
+    f_triangles: Int[Array, " N"]
+    f_barycentric: Float[Array, "N 3"]
+    g_triangles: Int[Array, " M"]
+    g_barycentric: Float[Array, "M 3"]
+
+    def swapped(self) -> GHResult:
+        """The same result seen from (b, a)."""
+        return GHResult(
+            self.distance, self.dis_g, self.dis_f, self.dis_fg, self.stress,
+            self.points_b, self.g_points, self.points_a, self.f_points,
+            self.samples_b, self.samples_a, self.g_triangles, self.g_barycentric, self.f_triangles, self.f_barycentric,
+        )  # fmt: skip
+
+
+def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs) -> GMDSOptions:
+    """Validated ``GMDSOptions`` (see its docstring for the fields)."""
+    check_loss(loss, p, eps)
+    names = {f.name for f in dataclasses.fields(GMDSOptions)}
+    unknown = set(kwargs) - names
+    if unknown:
+        raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(names - {'loss', 'p', 'eps'})}")
+    opts = GMDSOptions(loss=loss, p=2.0 if p is None else float(p), eps=1.0 if eps is None else float(eps), **kwargs)
+    if opts.init_points < 3 or opts.candidates < 1 or opts.candidates ** opts.init_points > 2_000_000:
+        raise ValueError("need init_points >= 3, candidates >= 1 and candidates**init_points <= 2e6 (the exhaustive search)")
+    if opts.rounds < 1 or opts.sweeps < 1:
+        raise ValueError("rounds and sweeps must be >= 1")
+    return opts
+
+
+def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
+    if isinstance(x, Sampled):
+        if x.n_samples != n_samples:
+            raise ValueError(f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}")
+        return x
+    if not isinstance(x, Shape):
+        raise TypeError(f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}")
+    return sampled(x, n_samples, scale=scale)
+
+
+def _bucketed(x: Sampled) -> Sampled:
+    """Pad to bucketed sizes so that shapes of similar size share one compilation."""
+    return pad_sampled(
+        x,
+        bucket_size(x.vertices.shape[0], VERTEX_BUCKET),
+        bucket_size(x.faces.shape[0], FACE_BUCKET),
+        bucket_size(x.fan.shape[1], FAN_BUCKET),
+    )
+
+
+def fingerprint(x: Sampled) -> str:
+    """A deterministic key of a prepared shape; pairs are solved in key order so that
+    d(a, b) == d(b, a) exactly."""
+    h = hashlib.sha1()
+    for arr in (x.vertices, x.faces, x.samples):
+        h.update(np.asarray(arr).tobytes())
+    return h.hexdigest()
+
+
+@functools.partial(jax.jit, static_argnames=("opts",))
+def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:
+    sol: GHSolution = solve_gh(A, B, opts)
+    return GHResult(
+        sol.distance, sol.dis_f, sol.dis_g, sol.dis_fg, sol.stress,
+        A.vertices[A.samples], points_xy(B, sol.f), B.vertices[B.samples], points_xy(A, sol.g),
+        A.samples, B.samples, sol.f.faces, sol.f.bary, sol.g.faces, sol.g.bary,
+    )  # fmt: skip
+
+
+def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float | None = None, eps: float | None = None, **options) -> GHResult:
+    """Gromov-Hausdorff distance between two shapes by coupled GMDS (eq. 38-40).
+
+    Args:
+      a, b: ``Shape``s (or ``Sampled`` from ``gmds_jax.problems.sampled``), same dtype.
+      n_samples: farthest-point samples per shape (N = M, §6.4; the paper uses 50).
+      loss: IRLS loss: "linf" (default; the reported distance is the true max distortion),
+        "l2", "lp" (with ``p``), "huber" / "geman_mcclure" (with ``eps`` in shape units).
+      **options: further ``GMDSOptions`` (init_points, candidates, rounds, sweeps, ...).
+
+    Returns a ``GHResult``; ``d(a, b) == d(b, a)`` exactly (pairs are solved in a canonical order).
+    """
+    opts = gmds_options(loss, p=p, eps=eps, **options)
+    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    check_pair(A, B)
+    if fingerprint(A) > fingerprint(B):
+        return _solve_result(_bucketed(B), _bucketed(A), opts).swapped()
+    return _solve_result(_bucketed(A), _bucketed(B), opts)
+
+
+@functools.partial(jax.jit, static_argnames=("dim", "n_iter"))
+def canonical_form(D, dim: int = 2, n_iter: int = 300):
+    """(n, dim) canonical form of sample geodesics D (n, n) by SMACOF, and its normalised stress."""
+    return smacof(D, dim, n_iter)
+
+
+_rigid_hausdorff = jax.jit(rigid_hausdorff)
+
+
+def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> float:
+    """Canonical forms distance d_CF (eq. 5): Hausdorff distance between the SMACOF embeddings
+    of the shapes' sample geodesics in R^dim, minimised over rotations, reflections and
+    translations (the paper's baseline, §3.2).  ``dim`` must be 2."""
+    if dim != 2:
+        raise ValueError(f"only dim=2 canonical forms are supported, got dim={dim}")
+    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    check_pair(A, B)
+    Xa, _ = canonical_form(A.sample_geodesics(), dim)
+    Xb, _ = canonical_form(B.sample_geodesics(), dim)
+    if fingerprint(A) > fingerprint(B):
+        Xa, Xb = Xb, Xa
+    return float(_rigid_hausdorff(Xa, Xb))
+
+
+def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None = None, **options) -> Array:
+    """The minimised GMDS stress (eq. 40 with unit weights, ρ = r² or |r|^p), differentiable
+    with respect to ``A.geodesics`` and ``B.geodesics`` (and jittable with static options).
+
+    The maps are solved with the inputs held constant and the stress is then evaluated at
+    them: by the envelope theorem its gradient at the optimum is the partial derivative in
+    the distances, so no solver iterations are differentiated.
+    """
+    if loss not in ("l2", "lp"):
+        raise ValueError(f"smooth_distance needs a smooth loss ('l2' or 'lp'), got {loss!r}")
+    opts = gmds_options(loss, p=p, **options)
+    sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
+    return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
+
+
+def canonical_order(A: Sampled, B: Sampled) -> bool:
+    """True when the pair (A, B) must be solved as (B, A)."""
+    return fingerprint(A) > fingerprint(B)

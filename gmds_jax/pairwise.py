@@ -1,0 +1,151 @@
+"""Distance matrices between many shapes: bucketed padding, vmapped chunks, one compile per
+bucket pair, a progress bar.
+
+Shapes are prepared once (samples, measure, fans), optionally rescaled to unit area (d_GH is
+not scale invariant and datasets mix image sizes), padded to a few bucketed sizes, and the
+upper triangle of pairs is solved in vmapped chunks, each pair in the same canonical order as
+``gromov_hausdorff`` so that the matrix is exactly symmetric and equal to the one-pair calls.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections import defaultdict
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .distances import _bucketed, _prepare, canonical_form, fingerprint, gmds_options
+from .problems import Sampled, check_pair, pad_sampled
+from .solvers.gh import GMDSOptions, solve_gh
+from .solvers.mds import rigid_hausdorff
+
+__all__ = ["pairwise_distances", "prepare_shapes", "NORMALIZATIONS"]
+
+NORMALIZATIONS = ("area", "none")
+KINDS = ("gh", "cf")
+
+
+def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list[Sampled]:
+    """``Sampled`` versions of ``shapes``; ``normalize="area"`` rescales each to unit area."""
+    if normalize not in NORMALIZATIONS:
+        raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {normalize!r}")
+    out = []
+    for x in shapes:
+        if isinstance(x, Sampled):
+            if normalize == "area" and not np.isclose(float(x.area), 1.0, rtol=1e-4):
+                raise ValueError("prepared (Sampled) shapes must already have unit area with normalize='area'")
+            out.append(_prepare(x, n_samples))
+        else:
+            scale = 1.0 / float(np.sqrt(x.area)) if normalize == "area" else None
+            out.append(_prepare(x, n_samples, scale=scale))
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("opts",))
+def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions):
+    def one(i, j):
+        A = jax.tree.map(lambda x: x[i], stack_a)
+        B = jax.tree.map(lambda x: x[j], stack_b)
+        return solve_gh(A, B, opts).distance
+
+    return jax.vmap(one)(ia, ib)
+
+
+@jax.jit
+def _cf_chunk(forms, ia, ib):
+    return jax.vmap(lambda i, j: rigid_hausdorff(forms[i], forms[j]))(ia, ib)
+
+
+def _stack(xs):
+    return jax.tree.map(lambda *a: jnp.stack(a), *xs)
+
+
+def _chunks(ia, ib, size):
+    """Index chunks padded (by repeating the last pair) to a fixed size: one compile each."""
+    for k in range(0, len(ia), size):
+        a, b = ia[k : k + size], ib[k : k + size]
+        n = len(a)
+        if n < size:
+            a = np.concatenate([a, np.full(size - n, a[-1])])
+            b = np.concatenate([b, np.full(size - n, b[-1])])
+        yield k, n, a, b
+
+
+def pairwise_distances(
+    shapes,
+    *,
+    kind: str = "gh",
+    n_samples: int = 50,
+    normalize: str = "area",
+    batch_size: int = 16,
+    progress: bool = True,
+    loss: str = "linf",
+    **options,
+) -> np.ndarray:
+    """(K, K) symmetric matrix of distances between ``shapes`` (zero diagonal).
+
+    Args:
+      shapes: ``Shape``s (or ``Sampled``), any sizes.
+      kind: "gh" (Gromov-Hausdorff by GMDS) or "cf" (canonical forms); "partial" is not
+        available yet.
+      normalize: "area" (default) rescales every shape to unit area first, so that shapes from
+        images of different resolutions compare; "none" keeps the input units.
+      batch_size: pairs per vmapped chunk (memory grows with it: two V×V matrices per pair).
+      progress: show a tqdm progress bar.
+      loss, **options: as in ``gromov_hausdorff``.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    shapes = list(shapes)
+    K = len(shapes)
+    if K < 2:
+        raise ValueError(f"need at least two shapes, got {K}")
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    opts = gmds_options(loss, **options) if kind == "gh" else None
+    prepared = prepare_shapes(shapes, n_samples if kind == "gh" else max(n_samples, 100), normalize)
+    for x in prepared[1:]:
+        check_pair(prepared[0], x)
+    keys = [fingerprint(x) for x in prepared]
+    i_up, j_up = np.triu_indices(K, 1)
+    # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
+    first = np.where([keys[i] <= keys[j] for i, j in zip(i_up, j_up)], i_up, j_up)
+    second = np.where(first == i_up, j_up, i_up)
+    D = np.zeros((K, K))
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
+    if kind == "cf":
+        forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
+        for k, n, a, b in _chunks(first, second, max(batch_size, 64)):
+            D[first[k : k + n], second[k : k + n]] = np.asarray(_cf_chunk(forms, a, b))[:n]
+            bar.update(n)
+    else:
+        padded = [_bucketed(x) for x in prepared]
+        width = max(x.fan.shape[1] for x in padded)
+        padded = [pad_sampled(x, x.vertices.shape[0], x.faces.shape[0], width) for x in padded]
+        bucket = [(x.vertices.shape[0], x.faces.shape[0]) for x in padded]
+        groups = defaultdict(list)
+        for a, b in zip(first, second):
+            groups[(bucket[a], bucket[b])].append((a, b))
+        for (ba, bb), members in groups.items():
+            ids_a = sorted({a for a, _ in members})
+            ids_b = sorted({b for _, b in members})
+            pos_a = {s: k for k, s in enumerate(ids_a)}
+            pos_b = {s: k for k, s in enumerate(ids_b)}
+            stack_a = _stack([padded[s] for s in ids_a])
+            stack_b = _stack([padded[s] for s in ids_b])
+            ga = np.array([pos_a[a] for a, _ in members])
+            gb = np.array([pos_b[b] for _, b in members])
+            src_a = np.array([a for a, _ in members])
+            src_b = np.array([b for _, b in members])
+            for k, n, a, b in _chunks(ga, gb, batch_size):
+                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts))[:n]
+                bar.update(n)
+    bar.close()
+    D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
+    if not np.all(np.isfinite(D)):
+        raise FloatingPointError("non-finite distances; check the shapes' geodesic matrices")
+    return D

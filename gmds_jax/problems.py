@@ -1,0 +1,154 @@
+"""``Sampled``: a shape's arrays as the solvers need them (host construction, padding).
+
+A GMDS / Gromov-Hausdorff problem between shapes S and Q needs, for each shape, its mesh
+(faces, face neighbours, vertex fans for triangle hopping), its vertex geodesics D (V, V)
+for the interpolated distances of eq. 29-30, and its farthest-point samples with their
+Voronoi measure (§2.1, §6.1, §6.4).  ``sampled`` builds this once per shape on the host;
+``pad_sampled`` pads it to bucketed sizes so that shapes of different sizes share one
+compiled solver (padding is never reached: no real face or fan refers to it, and padded
+vertices are masked out of every search).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .geometry.mesh import Shape
+from .geometry.sampling import farthest_point_sampling, voronoi_areas
+
+__all__ = ["Sampled", "sampled", "pad_sampled", "bucket_size", "check_pair"]
+
+
+class Sampled(eqx.Module):
+    """One shape prepared for GMDS (all arrays; vmappable once padded to common sizes).
+
+    Attributes:
+      vertices: (V, 2) xy (shape units).
+      faces: (F, 3) int32 vertex indices; neighbors: (F, 3) face across edge (f[k], f[k+1]), -1 boundary.
+      fan: (V, W) int32 faces incident to each vertex, -1 padded.
+      geodesics: (V, V) inner distances between vertices.
+      areas: (V,) vertex areas (zero for padding).
+      valid: (V,) True for real (unpadded) vertices.
+      samples: (N,) farthest-point sample vertices, coarse to fine (prefixes are coverings).
+      measure: (N,) Voronoi areas of the samples divided by the area (sums to 1).
+      area, diameter: () the shape's area and largest inner distance.
+    """
+
+    vertices: Float[Array, "V 2"]
+    faces: Int[Array, "F 3"]
+    neighbors: Int[Array, "F 3"]
+    fan: Int[Array, "V W"]
+    geodesics: Float[Array, "V V"]
+    areas: Float[Array, " V"]
+    valid: Bool[Array, " V"]
+    samples: Int[Array, " N"]
+    measure: Float[Array, " N"]
+    area: Float[Array, ""]
+    diameter: Float[Array, ""]
+
+    @property
+    def n_samples(self) -> int:
+        return self.samples.shape[0]
+
+    def sample_geodesics(self) -> Array:
+        """(N, N) geodesic distances between the samples."""
+        return self.geodesics[self.samples[:, None], self.samples[None, :]]
+
+
+def _fans(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(V, W) faces incident to each vertex, -1 padded."""
+    v = faces.ravel()
+    f = np.repeat(np.arange(len(faces)), 3)
+    order = np.argsort(v, kind="stable")
+    v, f = v[order], f[order]
+    counts = np.bincount(v, minlength=n_vertices)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    fan = -np.ones((n_vertices, int(counts.max())), np.int64)
+    fan[v, np.arange(len(v)) - start[v]] = f
+    return fan
+
+
+def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) -> Sampled:
+    """Prepare ``shape`` for GMDS with ``n_samples`` farthest-point samples (host).
+
+    The first sample is the vertex of largest eccentricity (an intrinsic choice, so the
+    sampling moves with the shape under rigid motions and bendings).  ``scale`` multiplies
+    all lengths (e.g. 1/sqrt(area) for unit-area shapes).
+    """
+    V = shape.n_vertices
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 3:
+        raise ValueError(f"n_samples must be an integer >= 3, got {n_samples!r}")
+    if n_samples > V:
+        raise ValueError(f"n_samples={n_samples} exceeds the shape's {V} mesh vertices; load it with more vertices")
+    D = shape.geodesics
+    if not bool(jnp.all(jnp.isfinite(D))):
+        raise ValueError("the shape's geodesic matrix has non-finite entries")
+    s = 1.0 if scale is None else float(scale)
+    if not np.isfinite(s) or s <= 0:
+        raise ValueError(f"scale must be a positive number, got {scale!r}")
+    faces = np.asarray(shape.faces)
+    fan = _fans(faces, V)
+    start = jnp.argmax(jnp.max(D, axis=1))
+    samples = farthest_point_sampling(D, int(n_samples), start=start)
+    mu = voronoi_areas(D, samples, shape.areas)
+    dtype = D.dtype
+    return Sampled(
+        vertices=jnp.asarray(shape.vertices, dtype) * s,
+        faces=jnp.asarray(faces, jnp.int32),
+        neighbors=jnp.asarray(shape.neighbors, jnp.int32),
+        fan=jnp.asarray(fan, jnp.int32),
+        geodesics=D * jnp.asarray(s, dtype),
+        areas=(shape.areas * s * s).astype(dtype),
+        valid=jnp.ones(V, bool),
+        samples=samples,
+        measure=(mu / jnp.sum(mu)).astype(dtype),
+        area=(shape.area * s * s).astype(dtype),
+        diameter=(shape.diameter * s).astype(dtype),
+    )
+
+
+def bucket_size(n: int, step: int) -> int:
+    """``n`` rounded up to a multiple of ``step``."""
+    return -(-int(n) // step) * step
+
+
+def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sampled:
+    """``x`` padded to (n_vertices, n_faces, fan_width); the padding is never reached."""
+    V, F, W = x.vertices.shape[0], x.faces.shape[0], x.fan.shape[1]
+    if n_vertices < V or n_faces < F or fan_width < W:
+        raise ValueError(f"cannot pad (V={V}, F={F}, W={W}) down to ({n_vertices}, {n_faces}, {fan_width})")
+    dv, df, dw = n_vertices - V, n_faces - F, fan_width - W
+
+    def pad(a, rows, cols=0, value=0):
+        widths = [(0, rows)] + [(0, cols if i == 0 else 0) for i in range(a.ndim - 1)]
+        return jnp.pad(a, widths, constant_values=value)
+
+    return Sampled(
+        vertices=pad(x.vertices, dv),
+        faces=pad(x.faces, df),
+        neighbors=pad(x.neighbors, df, value=-1),
+        fan=jnp.pad(x.fan, ((0, dv), (0, dw)), constant_values=-1),
+        geodesics=jnp.pad(x.geodesics, ((0, dv), (0, dv))),
+        areas=pad(x.areas, dv),
+        valid=pad(x.valid, dv, value=False),
+        samples=x.samples,
+        measure=x.measure,
+        area=x.area,
+        diameter=x.diameter,
+    )
+
+
+def check_pair(a: Sampled, b: Sampled) -> None:
+    """Raise ``ValueError`` when two prepared shapes cannot be compared."""
+    if a.geodesics.dtype != b.geodesics.dtype:
+        raise ValueError(
+            f"the two shapes have different dtypes ({a.geodesics.dtype} and {b.geodesics.dtype}); "
+            "load both with the same dtype"
+        )
+    for name, x in (("first", a), ("second", b)):
+        if not bool(jax.numpy.all(jnp.isfinite(x.geodesics))):
+            raise ValueError(f"the {name} shape's geodesic matrix has non-finite entries")

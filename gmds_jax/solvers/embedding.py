@@ -1,0 +1,184 @@
+"""Points on a triangle mesh in barycentric coordinates and the GMDS block update (§6.2).
+
+A point q' on the mesh T(Q) is a face index t and barycentric weights b (3,) (b ≥ 0,
+Σb = 1).  Interpolated geodesics (eq. 29-30) are a bilinear form over a 3×3 block of D_Q:
+d(q'_i, q'_j) = b_iᵀ D_Q[F t_i][:, F t_j] b_j.  With all other points fixed, the weighted
+stress (eq. 31 and the mixed term of eq. 40) is a convex quadratic in b_i; ``simplex_qp``
+minimises it exactly over the triangle (interior by the 2×2 Newton system, edges and
+vertices by the constrained 1-D minima, eq. 33), and ``sweep`` applies this point by point
+(block coordinate descent, Algorithm 2), so the stress never increases.  A point that ends on
+an edge or a vertex hops into the neighbouring face whose interior the negative gradient
+points into (never across the boundary): the hop leaves the stress unchanged and the next
+block step in the new face decreases it.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from ..problems import Sampled
+
+__all__ = ["MeshPoints", "vertex_to_points", "point_to_point", "field", "simplex_qp", "sweep", "place_at_vertices", "points_xy"]
+
+
+class MeshPoints(eqx.Module):
+    """n points on a mesh: faces (n,) int32 and barycentric weights (n, 3)."""
+
+    faces: Int[Array, " n"]
+    bary: Float[Array, "n 3"]
+
+
+def vertex_to_points(D, faces, vids, pts: MeshPoints):
+    """(K, n) interpolated distances (eq. 29) from mesh vertices ``vids`` (K,) to ``pts``."""
+    blocks = D[vids[:, None, None], faces[pts.faces][None, :, :]]
+    return jnp.einsum("knc,nc->kn", blocks, pts.bary)
+
+
+def point_to_point(D, faces, p: MeshPoints, q: MeshPoints):
+    """(n, m) interpolated distances (eq. 30) between two point sets on the same mesh."""
+    blocks = D[faces[p.faces][:, None, :, None], faces[q.faces][None, :, None, :]]
+    return jnp.einsum("nc,nmcd,md->nm", p.bary, blocks, q.bary)
+
+
+def points_xy(X: Sampled, pts: MeshPoints):
+    """(n, 2) planar positions of mesh points."""
+    return jnp.einsum("nc,ncd->nd", pts.bary, X.vertices[X.faces[pts.faces]])
+
+
+def place_at_vertices(X: Sampled, vids) -> MeshPoints:
+    """Mesh points sitting exactly on vertices ``vids`` (n,)."""
+    f = X.fan[vids, 0]
+    bary = (X.faces[f] == vids[:, None]).astype(X.geodesics.dtype)
+    return MeshPoints(f, bary)
+
+
+def _quad(H, h, b):
+    return b @ H @ b - 2.0 * (h @ b)
+
+
+def simplex_qp(H, h):
+    """Minimiser (3,) of bᵀHb − 2hᵀb over the triangle b ≥ 0, Σb = 1 (H PSD), and its value.
+
+    The interior stationary point (2×2 Newton system in (u, v), eq. 32) is used when it is
+    feasible; otherwise the minimum lies on an edge, found exactly by the clamped 1-D minima
+    of the three edges (which include the vertices).  Edge solutions carry exact zeros, so
+    the caller can tell edges and vertices apart.
+    """
+    dtype = H.dtype
+    eye = jnp.eye(3, dtype=dtype)
+    P = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]], dtype)
+    H2 = P.T @ H @ P
+    g2 = P.T @ (h - H[:, 2])
+    det = H2[0, 0] * H2[1, 1] - H2[0, 1] * H2[1, 0]
+    tr = H2[0, 0] + H2[1, 1]
+    regular = det > 1e-10 * tr * tr
+    safe = jnp.where(regular, det, 1.0)
+    y = jnp.array([H2[1, 1] * g2[0] - H2[0, 1] * g2[1], H2[0, 0] * g2[1] - H2[1, 0] * g2[0]]) / safe
+    b_in = eye[2] + P @ y
+    inside = regular & jnp.all(b_in > 0)
+
+    cands, costs = [b_in], [jnp.where(inside, _quad(H, h, b_in), jnp.inf)]
+    for a, c in ((0, 1), (1, 2), (2, 0)):
+        d = eye[a] - eye[c]
+        dHd = d @ H @ d
+        num = h @ d - d @ H[:, c]
+        s = jnp.where(dHd > 1e-12 * (jnp.trace(H) + 1e-30), jnp.clip(num / jnp.where(dHd > 0, dHd, 1.0), 0.0, 1.0), (num > 0).astype(dtype))
+        b = s * eye[a] + (1.0 - s) * eye[c]
+        cands.append(b)
+        costs.append(_quad(H, h, b))
+    cands, costs = jnp.stack(cands), jnp.stack(costs)
+    k = jnp.argmin(costs)
+    return cands[k], costs[k]
+
+
+def _coefficients(X: Sampled, vids, pts: MeshPoints, other_vertices):
+    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n) followed
+    by the fixed vertices ``other_vertices`` (m): the linear coefficients of the terms."""
+    to_pts = vertex_to_points(X.geodesics, X.faces, vids, pts)
+    to_fixed = X.geodesics[vids[:, None], other_vertices[None, :]]
+    return jnp.concatenate([to_pts, to_fixed], axis=1)
+
+
+def field(X: Sampled, pts: MeshPoints):
+    """(V, n) interpolated distances (eq. 29) from every vertex of X to each point: point j's
+    column is the barycentric combination of three rows of D (contiguous reads)."""
+    return jnp.einsum("nc,ncv->vn", pts.bary, X.geodesics[X.faces[pts.faces]])
+
+
+def _update_point(i, state, X: Sampled, targets, weights):
+    """Block step for point i: exact QP in its face, then a hop if the descent leaves it.
+
+    ``state`` is (points, omega) with omega (V, R) the distances from every vertex to every
+    term (the n moving points, then the fixed vertices): the coefficients of point i's
+    quadratic in face t are omega[faces[t]]."""
+    pts, fixed_vertices = state
+    t = pts.faces[i]
+    verts = X.faces[t]
+    C = _coefficients(X, verts, pts, fixed_vertices)  # (3, R)
+    e, w = targets[i], weights[i]
+    H = (C * w) @ C.T
+    h = C @ (w * e)
+    b_old = pts.bary[i]
+    b_new, cost_new = simplex_qp(H, h)
+    b = jnp.where(_quad(H, h, b_old) <= cost_new, b_old, b_new)  # monotone even under rounding
+
+    # Hop (Algorithm 2, steps 8-17).  On an edge (one zero weight k): the face across the
+    # edge opposite vertex k, probed through its far vertex.  On a vertex: every incident face,
+    # probed through the fan's vertices.  Never across the boundary (no face there).  A hop
+    # is taken only into a face where the stress decreases: the directional derivative from
+    # p towards one of the face's vertices is negative (the descent test of step 13).
+    zero = b == 0
+    n_zero = jnp.sum(zero)
+    k = jnp.argmax(zero)
+    across = X.neighbors[t, (k + 1) % 3]
+    W = X.fan.shape[1]
+    v = verts[jnp.argmax(b)]
+    fan = X.fan[v]
+    fv = X.faces[jnp.maximum(fan, 0)]  # (W, 3)
+    kv = jnp.argmax(fv == v, axis=1)
+    fan_u = jnp.take_along_axis(fv, ((kv + 1) % 3)[:, None], 1)[:, 0]  # next vertex CCW in each fan face
+    far = jnp.sum(X.faces[jnp.maximum(across, 0)]) - verts[(k + 1) % 3] - verts[(k + 2) % 3]
+    pad = jnp.full((W - 1,), -1, jnp.int32)
+    edge_u = jnp.concatenate([jnp.where(across >= 0, far, -1)[None].astype(jnp.int32), pad])
+    edge_t = jnp.concatenate([across[None].astype(jnp.int32), pad])
+    # A vertex probes each fan face through its next vertex; the previous one is the next
+    # vertex of the neighbouring fan face, so every edge out of v is probed once.
+    cand_u = jnp.where(n_zero == 2, jnp.where(fan >= 0, fan_u, -1), jnp.where(n_zero == 1, edge_u, -1))
+    cand_t = jnp.where(n_zero == 2, fan, jnp.where(n_zero == 1, edge_t, -1))
+    ok = cand_u >= 0
+    Cu = _coefficients(X, jnp.maximum(cand_u, 0), pts, fixed_vertices)  # (W, R)
+    cp = b @ C
+    wres = w * (cp - e)
+    slope = 2.0 * (Cu - cp) @ wres
+    scale = jnp.abs(Cu - cp) @ jnp.abs(wres)
+    xy = b @ X.vertices[verts]
+    length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - xy, axis=-1)
+    rate = jnp.where(ok & (slope < -1e-6 * scale) & (length > 1e-6 * X.diameter), slope / jnp.where(length > 0, length, 1.0), jnp.inf)
+    best = jnp.argmin(rate)
+    hop = jnp.isfinite(rate[best])
+    t_new = jnp.where(hop, cand_t[best], t)
+    same = (verts[:, None] == X.faces[t_new][None, :]).astype(b.dtype)
+    b = jnp.where(hop, b @ same, b)  # the same point in the new face's barycentric frame
+    return MeshPoints(pts.faces.at[i].set(t_new), pts.bary.at[i].set(b)), fixed_vertices
+
+
+def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweeps: int = 1) -> MeshPoints:
+    """``n_sweeps`` Gauss-Seidel sweeps of block steps over all points (eq. 31-33).
+
+    Args:
+      pts: n points on X.
+      fixed_vertices: (m,) vertices of X at fixed positions (the other shape's samples, for
+        the mixed term of eq. 40).
+      targets: (n, n + m) wanted distances from point i to every point j and fixed vertex k.
+      weights: (n, n + m) non-negative weights (zero on the diagonal and for inactive terms).
+    """
+    n = pts.faces.shape[0]
+
+    def body(step, state):
+        return _update_point(step % n, state, X, targets, weights)
+
+    pts, _ = jax.lax.fori_loop(0, n * n_sweeps, body, (pts, fixed_vertices))
+    return pts

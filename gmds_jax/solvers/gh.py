@@ -1,0 +1,191 @@
+"""Coupled GMDS for the Gromov-Hausdorff distance (§6.3-6.6, eq. 38-40).
+
+Two embeddings f: S_N → T(Q) and g: Q_M → T(S), coupled by the mixed term
+|d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating Gauss-Seidel sweeps
+(``embedding.sweep``) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
+schedule, over a farthest-point multiresolution hierarchy (§6.4) started from the
+exhaustive discrete initialisation (§6.5).  Everything is one pure function of two
+``Sampled`` shapes: jit-compiled, vmappable over pairs, with static options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..losses import LINF_SCHEDULE, irls_weights, rho
+from ..problems import Sampled
+from .embedding import MeshPoints, place_at_vertices, point_to_point, sweep, vertex_to_points
+from .init import best_discrete_maps
+
+__all__ = ["GMDSOptions", "GHSolution", "solve_gh", "distortions", "levels_for"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GMDSOptions:
+    """Static solver options (hashable; part of the compiled function's identity).
+
+    Attributes:
+      loss: "linf" (default, the paper's target), "l2", "lp", "huber", "geman_mcclure".
+      p: exponent for "lp"; eps: scale (shape units) for "huber" / "geman_mcclure".
+      init_points: n0, samples of the coarsest level placed by the discrete search.
+      candidates: K descriptor matches per coarse point (the search visits K^n0 maps).
+      descriptor_radius: R' as a fraction of the larger diameter; descriptor_bins: histogram bins.
+      rounds: IRLS rounds per level; sweeps: Gauss-Seidel sweeps per round.
+      mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
+      reflections: also refine the best orientation-reversing initial map, keep the better.
+    """
+
+    loss: str = "linf"
+    p: float = 2.0
+    eps: float = 1.0
+    init_points: int = 6
+    candidates: int = 5
+    descriptor_radius: float = 1.0
+    descriptor_bins: int = 16
+    rounds: int = 6
+    sweeps: int = 2
+    mixed_weight: float = 1.0
+    reflections: bool = True
+
+
+class GHSolution(eqx.Module):
+    """The two maps and their distortions.
+
+    f: N points of S mapped onto T(Q); g: M points of Q mapped onto T(S).
+    dis_f, dis_g, dis_fg: () max distortions (eq. 38 terms); stress: () Σ μμρ(r) over all terms.
+    """
+
+    f: MeshPoints
+    g: MeshPoints
+    dis_f: Float[Array, ""]
+    dis_g: Float[Array, ""]
+    dis_fg: Float[Array, ""]
+    stress: Float[Array, ""]
+
+    @property
+    def distance(self):
+        """½ max{dis f, dis g, dis(f, g)} (eq. 38)."""
+        return 0.5 * jnp.maximum(jnp.maximum(self.dis_f, self.dis_g), self.dis_fg)
+
+
+def levels_for(n: int, n0: int) -> tuple[int, ...]:
+    """Multiresolution sizes n0, 2 n0, 4 n0, ... ≤ 3n/4, then n (§6.4)."""
+    sizes = [min(n0, n)]
+    while sizes[-1] * 2 <= 0.75 * n:  # no thin last level (e.g. 48 → 50)
+        sizes.append(sizes[-1] * 2)
+    if sizes[-1] != n:
+        sizes.append(n)
+    return tuple(sizes)
+
+
+def _prefix(X: Sampled, n: int) -> Sampled:
+    return eqx.tree_at(lambda x: (x.samples, x.measure), X, (X.samples[:n], X.measure[:n]))
+
+
+def _residuals(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
+    """r_f (n, n), r_g (m, m), r_m (n, m) with zero diagonals; and d_A(s, g), d_B(q, f)."""
+    DA, DB = A.sample_geodesics(), B.sample_geodesics()
+    n, m = DA.shape[0], DB.shape[0]
+    r_f = (point_to_point(B.geodesics, B.faces, f, f) - DA) * (1 - jnp.eye(n, dtype=DA.dtype))
+    r_g = (point_to_point(A.geodesics, A.faces, g, g) - DB) * (1 - jnp.eye(m, dtype=DA.dtype))
+    d_a_g = vertex_to_points(A.geodesics, A.faces, A.samples, g)  # (n, m) d_S(s_i, g(q_k))
+    d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)  # (m, n) d_Q(q_k, f(s_i))
+    return r_f, r_g, d_a_g - d_b_f.T, d_a_g, d_b_f
+
+
+def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str = "l2", p: float = 2.0, eps: float = 1.0):
+    """(dis f, dis g, dis(f, g), stress) of the maps, with interpolated distances (eq. 38, 40)."""
+    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
+    mu, nu = A.measure, B.measure
+    stress = (
+        0.5 * jnp.sum(jnp.outer(mu, mu) * rho(r_f, loss, p=p, eps=eps))
+        + 0.5 * jnp.sum(jnp.outer(nu, nu) * rho(r_g, loss, p=p, eps=eps))
+        + jnp.sum(jnp.outer(mu, nu) * rho(r_m, loss, p=p, eps=eps))
+    )
+    return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
+
+
+def _score(A, B, f, g, opts: GMDSOptions):
+    """What the solver minimises: the max distortion for L∞, the stress otherwise."""
+    dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g, opts.loss, opts.p, opts.eps)
+    return jnp.maximum(jnp.maximum(dis_f, dis_g), dis_fg) if opts.loss == "linf" else stress
+
+
+def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions):
+    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B."""
+    DA, DB = A.sample_geodesics(), B.sample_geodesics()
+    mu, nu = A.measure, B.measure
+    schedule = jnp.asarray(LINF_SCHEDULE, DA.dtype)
+
+    def one_round(r, state):
+        f, g, best = state
+        r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
+        # One scale for all three families keeps their relative weights (L_p, L∞).
+        scale = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
+        p = schedule[jnp.minimum(r, len(LINF_SCHEDULE) - 1)] if opts.loss == "linf" else opts.p
+
+        def w(res):
+            return irls_weights(res, opts.loss, p=p, eps=opts.eps, scale=scale)
+
+        w_f = jnp.outer(mu, mu) * w(r_f) * (1 - jnp.eye(mu.shape[0], dtype=DA.dtype))
+        w_g = jnp.outer(nu, nu) * w(r_g) * (1 - jnp.eye(nu.shape[0], dtype=DA.dtype))
+        w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m)
+        f = sweep(f, B, B.samples, jnp.concatenate([DA, d_a_g], 1), jnp.concatenate([w_f, w_m], 1), opts.sweeps)
+        d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)
+        g = sweep(g, A, A.samples, jnp.concatenate([DB, d_b_f], 1), jnp.concatenate([w_g, w_m.T], 1), opts.sweeps)
+        # Keep the best maps seen (IRLS for L∞ need not decrease the max at every round).
+        score = _score(A, B, f, g, opts)
+        better = score < best[2]
+        best = jax.tree.map(lambda new, old: jnp.where(better, new, old), (f, g, score), best)
+        return f, g, best
+
+    start = (f, g, _score(A, B, f, g, opts))
+    _, _, best = jax.lax.fori_loop(0, opts.rounds, one_round, (f, g, start))
+    return best
+
+
+def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int) -> MeshPoints:
+    """Images on B of A's samples [n_old, n_new) by interpolation from the solved coarse
+    level: the vertex of B whose distances to the coarse images best match (L2, μ-weighted)
+    the distances from the new sample to the coarse samples (§6.4)."""
+    n_old = pts.faces.shape[0]
+    field = vertex_to_points(B.geodesics, B.faces, jnp.arange(B.vertices.shape[0]), pts)  # (V, n_old)
+    want = A.geodesics[A.samples[n_old:n_new, None], A.samples[None, :n_old]]  # (n_add, n_old)
+    mu = A.measure[:n_old]
+    cost = ((field**2) @ mu)[:, None] - 2.0 * field @ (mu * want).T  # (V, n_add), up to a constant per column
+    cost = jnp.where(B.valid[:, None], cost, jnp.inf)
+    new = place_at_vertices(B, jnp.argmin(cost, axis=0).astype(jnp.int32))
+    return MeshPoints(jnp.concatenate([pts.faces, new.faces]), jnp.concatenate([pts.bary, new.bary]))
+
+
+def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSolution:
+    """Minimum-distortion maps f: A → B and g: B → A (eq. 38-40); pure, jit/vmap-able."""
+    N, M = A.n_samples, B.n_samples
+    if N != M:
+        raise ValueError(f"both shapes need the same number of samples, got {N} and {M}")
+    sizes = levels_for(N, opts.init_points)
+    n0 = sizes[0]
+    f_vertices, _ = best_discrete_maps(A, B, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
+    g_vertices, _ = best_discrete_maps(B, A, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
+    n_hyp = 2 if opts.reflections else 1
+
+    def refine(fv, gv):
+        f, g = place_at_vertices(B, fv), place_at_vertices(A, gv)
+        for level, n in enumerate(sizes):
+            a, b = _prefix(A, n), _prefix(B, n)
+            if level > 0:
+                f, g = _extend(f, a, b, n), _extend(g, b, a, n)
+            f, g, _ = _irls(a, b, f, g, opts)
+        return f, g
+
+    fs, gs = jax.vmap(refine)(f_vertices[:n_hyp], g_vertices[:n_hyp])
+    scores = jax.vmap(lambda f, g: _score(A, B, f, g, opts))(fs, gs)
+    k = jnp.argmin(scores)
+    f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
+    return GHSolution(f, g, dis_f, dis_g, dis_fg, stress)

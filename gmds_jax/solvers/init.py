@@ -1,0 +1,87 @@
+"""Initialisation of GMDS (§6.5): local distance histograms, candidates, global discrete search.
+
+The coarsest level maps the first n0 farthest-point samples of S onto samples of Q.  Every
+coarse point s_i gets the K samples of Q with the most similar descriptor (the histogram of
+geodesic distances within an R'-ball, weighted by area); the reduced space
+F_init = C_1 × ... × C_n0 (K^n0 maps) is then searched exhaustively, vmapped, for the
+minimum-distortion discrete map, i.e. the global minimum that the paper's greedy matching
+and branch and bound approximate and certify.  Symmetric shapes make correspondence
+ambiguous (§5, Fig. 8), and intrinsic distortion cannot tell a map from its mirror image, so
+the best orientation-preserving and the best orientation-reversing maps are both returned;
+the caller refines both and keeps the better.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..problems import Sampled
+
+__all__ = ["histograms", "candidates", "best_discrete_maps"]
+
+
+def histograms(X: Sampled, points, radius, bins: int):
+    """(P, bins) area-weighted histograms of d_X(points[p], ·) over [0, radius] (tent binning),
+    as fractions of the shape's area."""
+    d = X.geodesics[points] / radius * (bins - 1)  # (P, V) continuous bin coordinate
+    lo = jnp.floor(d)
+    frac = d - lo
+    w = jnp.where(X.valid & (d <= bins - 1), X.areas / X.area, 0.0)[None, :] * jnp.ones_like(d)
+    lo = jnp.clip(lo.astype(jnp.int32), 0, bins - 1)
+    hi = jnp.clip(lo + 1, 0, bins - 1)
+    rows = jnp.arange(points.shape[0])[:, None] * bins
+    n = points.shape[0] * bins
+    h = jax.ops.segment_sum((w * (1 - frac)).ravel(), (rows + lo).ravel(), num_segments=n)
+    h = h + jax.ops.segment_sum((w * frac).ravel(), (rows + hi).ravel(), num_segments=n)
+    return h.reshape(points.shape[0], bins)
+
+
+def candidates(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int):
+    """(n0, k) indices into B's samples with the descriptors closest to A's first n0 samples."""
+    radius = radius_fraction * jnp.maximum(A.diameter, B.diameter)
+    ha = histograms(A, A.samples[:n0], radius, bins)
+    hb = histograms(B, B.samples, radius, bins)
+    d2 = jnp.sum((ha[:, None, :] - hb[None, :, :]) ** 2, axis=-1)
+    return jax.lax.top_k(-d2, k)[1]
+
+
+def _signed_areas(xy, triples):
+    a, b, c = xy[..., triples[:, 0], :], xy[..., triples[:, 1], :], xy[..., triples[:, 2], :]
+    u, v = b - a, c - a
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256):
+    """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
+
+    Returns (2, n0) vertex indices of B: the best orientation-preserving map and the best
+    orientation-reversing one among the ``n_top`` best (the best overall twice if they all have
+    one orientation), and
+    their (2,) distortions max_ij |d_A(s_i, s_j) − d_B(π_i, π_j)|.
+    """
+    cand = candidates(A, B, n0, k, radius_fraction, bins)  # (n0, k)
+    combos = jnp.asarray(np.array(list(itertools.product(range(k), repeat=n0)), np.int32))  # (k^n0, n0)
+    pi = cand[jnp.arange(n0)[None, :], combos]  # (C, n0) indices into B.samples
+    DA = A.sample_geodesics()[:n0, :n0]
+    DB = B.sample_geodesics()
+    dis = jnp.zeros(pi.shape[0], DA.dtype)
+    for i, j in itertools.combinations(range(n0), 2):  # fused running max, no (C, n0, n0) array
+        dis = jnp.maximum(dis, jnp.abs(DA[i, j] - DB[pi[:, i], pi[:, j]]))
+    # Orientation only for the best maps (a mirrored map of a near-symmetric shape is close
+    # to the best; an asymmetric shape's mirrored maps are far worse and never chosen).
+    top = jax.lax.top_k(-dis, min(n_top, dis.shape[0]))[1]
+    triples = np.array(list(itertools.combinations(range(n0), 3)), np.int32)
+    area_a = _signed_areas(A.vertices[A.samples[:n0]], triples)  # (T,)
+    area_b = _signed_areas(B.vertices[B.samples][pi[top]], triples)  # (top, T)
+    preserving = area_b @ area_a >= 0
+    d_top = dis[top]
+    pos = jnp.argmin(jnp.where(preserving, d_top, jnp.inf))
+    neg = jnp.argmin(jnp.where(preserving, jnp.inf, d_top))
+    pos = jnp.where(jnp.any(preserving), pos, 0)
+    neg = jnp.where(jnp.any(~preserving), neg, 0)
+    chosen = top[jnp.stack([pos, neg])]
+    return B.samples[pi[chosen]], dis[chosen]
