@@ -47,13 +47,158 @@ def _cmd_shape(args) -> int:
     return 0
 
 
+def _add_gh_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--n-samples", type=int, default=50, help="farthest-point samples per shape (default 50)")
+    p.add_argument("--loss", choices=("linf", "l2"), default="linf", help="GMDS loss (default linf, the paper's)")
+    p.add_argument(
+        "--normalize",
+        choices=("area", "none"),
+        default="area",
+        help="rescale each shape to unit area first (default), or keep pixel units",
+    )
+
+
+def _load(path, args):
+    import gmds_jax as gj
+
+    return gj.load_shape(path, n_vertices=args.n_vertices, threshold=args.threshold, foreground=args.foreground, geodesic_method=args.geodesics)
+
+
+def _scaled(shape, args):
+    """``Sampled`` shape, rescaled to unit area when --normalize area."""
+    import gmds_jax as gj
+
+    scale = 1.0 / float(shape.area) ** 0.5 if args.normalize == "area" else None
+    return gj.sampled(shape, args.n_samples, scale=scale)
+
+
+def _unscaled_result(result, args, shape_a, shape_b):
+    """Plot coordinates back in the images' pixel units."""
+    import equinox as eqx
+
+    if args.normalize != "area":
+        return result
+    sa, sb = float(shape_a.area) ** 0.5, float(shape_b.area) ** 0.5
+    return eqx.tree_at(
+        lambda r: (r.points_a, r.g_points, r.points_b, r.f_points),
+        result,
+        (result.points_a * sa, result.g_points * sa, result.points_b * sb, result.f_points * sb),
+    )
+
+
+def _cmd_compare(args) -> int:
+    import gmds_jax as gj
+
+    t0 = time.perf_counter()
+    a, b = _load(args.a, args), _load(args.b, args)
+    A, B = _scaled(a, args), _scaled(b, args)
+    result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
+    cf = gj.canonical_forms_distance(_scaled_cf(a, args), _scaled_cf(b, args))
+    seconds = time.perf_counter() - t0
+    info = {
+        "a": os.fspath(args.a),
+        "b": os.fspath(args.b),
+        "gromov_hausdorff": float(result.distance),
+        "canonical_forms": cf,
+        "salukwadze": None,  # partial similarity is not implemented yet
+        "dis_f": float(result.dis_f),
+        "dis_g": float(result.dis_g),
+        "dis_fg": float(result.dis_fg),
+        "units": "unit-area shapes" if args.normalize == "area" else "pixels",
+        "n_samples": args.n_samples,
+        "vertices": [a.n_vertices, b.n_vertices],
+        "seconds": seconds,
+    }
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"Gromov-Hausdorff d = {info['gromov_hausdorff']:.6g}   canonical forms d = {cf:.6g}   ({info['units']}, {seconds:.1f} s)")
+    if args.plot:
+        _correspondence_figure(a, b, _unscaled_result(result, args, a, b), args.plot, info["gromov_hausdorff"])
+    return 0
+
+
+def _scaled_cf(shape, args):
+    import gmds_jax as gj
+
+    scale = 1.0 / float(shape.area) ** 0.5 if args.normalize == "area" else None
+    return gj.sampled(shape, max(100, args.n_samples), scale=scale)
+
+
+def _correspondence_figure(a, b, result, path, distance):
+    from gmds_jax.plot import _pyplot, plot_correspondence, save_figure
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
+    plot_correspondence(a, b, result, axes=axes)
+    fig.suptitle(f"full correspondence (GMDS), d_GH = {distance:.4g}")
+    save_figure(fig, path)
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def _cmd_correspond(args) -> int:
+    import gmds_jax as gj
+
+    a, b = _load(args.a, args), _load(args.b, args)
+    result = gj.gromov_hausdorff(_scaled(a, args), _scaled(b, args), n_samples=args.n_samples, loss=args.loss)
+    result = _unscaled_result(result, args, a, b)
+    if args.json:
+        print(json.dumps({"gromov_hausdorff": float(result.distance), "points_a": result.points_a.tolist(), "f_points": result.f_points.tolist()}))
+    else:
+        print(f"Gromov-Hausdorff d = {float(result.distance):.6g}")
+    _correspondence_figure(a, b, result, args.plot, float(result.distance))
+    return 0
+
+
+def _save_matrix(D, names, out):
+    import numpy as np
+
+    from gmds_jax._files import atomic_path
+
+    with atomic_path(out) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, D)
+    stem = out[:-4] if out.endswith(".npy") else out
+    with atomic_path(stem + ".names.txt") as tmp:
+        with open(tmp, "w") as fh:
+            fh.write("\n".join(names) + "\n")
+    return stem + ".names.txt"
+
+
+def _cmd_matrix(args) -> int:
+    from tqdm import tqdm
+
+    import gmds_jax as gj
+
+    if args.kind == "partial":
+        raise ValueError("--kind partial is not implemented yet (partial similarity); use gh or cf")
+    paths = gj.datasets.image_paths(args.folder)
+    t0 = time.perf_counter()
+    shapes = [_load(p, args) for p in tqdm(paths, desc="loading shapes", unit="shape")]
+    D = gj.pairwise_distances(
+        shapes, kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, loss=args.loss
+    )
+    names = [os.path.basename(p) for p in paths]
+    names_path = _save_matrix(D, names, args.out)
+    print(f"wrote {args.out} ({len(names)}×{len(names)}, {args.kind}) and {names_path} in {time.perf_counter() - t0:.1f} s")
+    if args.plot:
+        from gmds_jax.plot import _pyplot, plot_shape_space, save_figure
+
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(8, 7))
+        plot_shape_space(D, names=[os.path.splitext(n)[0] for n in names], ax=ax)
+        save_figure(fig, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    return 0
+
+
 def _cmd_demo(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
     import gmds_jax as gj
     from gmds_jax._files import atomic_path
-    from gmds_jax.plot import _pyplot, plot_shape, save_figure
+    from gmds_jax.plot import _pyplot, plot_shape, plot_shape_space, save_figure
 
     os.makedirs(args.out, exist_ok=True)
     plt = _pyplot()
@@ -82,15 +227,44 @@ def _cmd_demo(args) -> int:
             }
         )
     save_figure(fig, os.path.join(args.out, "shapes.png"))
+
+    # Distance matrix of a few poses per class, its shape space (Fig. 9) and a correspondence (Fig. 13).
+    poses = gj.datasets.make_dataset(args.classes, args.poses, seed=1)
+    posed = [gj.load_shape(p.mask, n_vertices=args.n_vertices) for p in tqdm(poses, desc="demo poses", unit="shape")]
+    labels = [p.class_name for p in poses]
+    t0 = time.perf_counter()
+    D = gj.pairwise_distances(posed, n_samples=args.n_samples)
+    matrix_seconds = time.perf_counter() - t0
+    names = [f"{lab}-{k % args.poses}" for k, lab in enumerate(labels)]
+    _save_matrix(D, names, os.path.join(args.out, "distances.npy"))
+    fig, ax = plt.subplots(figsize=(7, 6))
+    plot_shape_space(D, labels=labels, ax=ax, title="shape space: 2-D MDS of Gromov-Hausdorff distances")
+    save_figure(fig, os.path.join(args.out, "shape_space.png"))
+    a, b = posed[0], posed[1]
+    result = gj.gromov_hausdorff(a, b, n_samples=args.n_samples)
+    _correspondence_figure(a, b, result, os.path.join(args.out, "correspondence.png"), float(result.distance))
+    nn = gj.metrics.nearest_neighbor_accuracy(D, labels)
     with atomic_path(os.path.join(args.out, "report.json")) as tmp:
         with open(tmp, "w") as fh:
-            json.dump({"shapes": rows}, fh, indent=2)
+            json.dump(
+                {
+                    "shapes": rows,
+                    "matrix": {"names": names, "gromov_hausdorff_unit_area": D.tolist(), "nearest_neighbor_accuracy": nn, "seconds": matrix_seconds},
+                    "correspondence": {"a": names[0], "b": names[1], "gromov_hausdorff_pixels": float(result.distance)},
+                },
+                fh,
+                indent=2,
+            )
     for r in rows:
         print(
             f"{r['class']:>10}: V={r['vertices']:5d}  min angle {r['min_angle_deg']:5.1f}°  "
             f"area {r['mesh_area']:8.1f} (mask {r['mask_pixels']})  diameter {r['diameter']:6.1f}  {r['seconds']:.2f} s"
         )
-    print(f"wrote {args.out}/shapes.png and {args.out}/report.json")
+    print(f"Gromov-Hausdorff matrix ({len(names)} shapes, unit area, {matrix_seconds:.1f} s), nearest-neighbour accuracy {nn:.0%}:")
+    print("          " + " ".join(f"{n[:8]:>8}" for n in names))
+    for n, row in zip(names, D):
+        print(f"{n[:9]:>9} " + " ".join(f"{x:8.3f}" for x in row))
+    print(f"wrote {args.out}/: shapes.png, shape_space.png, correspondence.png, distances.npy, distances.names.txt, report.json")
     return 0
 
 
@@ -106,9 +280,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mesh_options(p)
     p.set_defaults(func=_cmd_shape)
 
+    p = sub.add_parser("compare", help="Gromov-Hausdorff and canonical-forms distances between two silhouettes")
+    p.add_argument("a", help="first image")
+    p.add_argument("b", help="second image")
+    p.add_argument("--json", action="store_true", help="print one JSON object (keys gromov_hausdorff, canonical_forms, salukwadze, seconds, ...)")
+    p.add_argument("--plot", metavar="OUT.png", help="also write the correspondence figure")
+    _add_mesh_options(p)
+    _add_gh_options(p)
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("correspond", help="full correspondence between two silhouettes (figure: matching Voronoi cells)")
+    p.add_argument("a", help="first image")
+    p.add_argument("b", help="second image")
+    p.add_argument("--plot", metavar="OUT.png", required=True, help="figure to write")
+    p.add_argument("--json", action="store_true", help="print the samples and their images as JSON")
+    _add_mesh_options(p)
+    _add_gh_options(p)
+    p.set_defaults(func=_cmd_correspond)
+
+    p = sub.add_parser("matrix", help="distance matrix of all images in a folder (rows in sorted file-name order)")
+    p.add_argument("folder", help="folder of images")
+    p.add_argument("--out", required=True, metavar="D.npy", help="matrix file; names go to D.names.txt beside it")
+    p.add_argument("--kind", choices=("gh", "cf", "partial"), default="gh", help="gh (default), cf (canonical forms)")
+    p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
+    p.add_argument("--batch-size", type=int, default=16, help="pairs per vmapped chunk (default 16)")
+    _add_mesh_options(p)
+    _add_gh_options(p)
+    p.set_defaults(func=_cmd_matrix)
+
     p = sub.add_parser("demo", help="run on the built-in articulated shapes and write a small report with figures")
     p.add_argument("--out", default="demo-out", help="output folder (default ./demo-out)")
     p.add_argument("--n-vertices", type=int, default=800, help="mesh size per shape (default 800)")
+    p.add_argument("--classes", nargs="+", default=["human", "quadruped", "star"], help="classes in the distance matrix")
+    p.add_argument("--poses", type=int, default=2, help="poses per class in the distance matrix (default 2)")
+    p.add_argument("--n-samples", type=int, default=50, help="samples per shape (default 50)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

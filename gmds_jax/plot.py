@@ -8,7 +8,7 @@ import numpy as np
 
 from ._files import atomic_path
 
-__all__ = ["plot_shape", "save_figure"]
+__all__ = ["plot_shape", "plot_correspondence", "plot_shape_space", "save_figure"]
 
 
 def _pyplot():
@@ -45,6 +45,88 @@ def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | No
     ax.figure.colorbar(tpc, ax=ax, shrink=0.7, label="geodesic distance")
     ax.set_title(title or f"V={v.shape[0]}, F={f.shape[0]}, min angle {shape.min_angle:.1f}°")
     ax.legend(loc="lower right", fontsize=8)
+    return ax
+
+
+def _cell_colors(n: int):
+    """n distinct colours, neighbours in sample order far apart in hue."""
+    plt = _pyplot()
+    cmap = plt.get_cmap("hsv")
+    order = np.random.default_rng(0).permutation(n)
+    return cmap((order + 0.5) / n)[:, :3]
+
+
+def _draw_cells(ax, vertices, faces, labels, colors, points, title):
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    face_label = np.asarray(labels)[f[:, 0]]
+    from matplotlib.collections import PolyCollection
+
+    ax.add_collection(PolyCollection(v[f], facecolors=colors[face_label], edgecolors="none"))
+    p = np.asarray(points)
+    ax.scatter(p[:, 0], p[:, 1], s=14, c=colors, edgecolors="k", linewidths=0.6, zorder=3)
+    ax.set_xlim(v[:, 0].min() - 2, v[:, 0].max() + 2)
+    ax.set_ylim(v[:, 1].max() + 2, v[:, 1].min() - 2)  # image convention: y down
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    ax.set_title(title)
+
+
+def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", "shape b: images f(samples)")):
+    """Full correspondence as in the paper's Fig. 13: the Voronoi cells of a's samples and the
+    cells of their images on b, in matching colours.  ``a``, ``b`` are ``Shape``s; ``result``
+    a ``GHResult`` of ``gromov_hausdorff(a, b)``.  Returns the two axes."""
+    import jax.numpy as jnp
+
+    from .geometry.sampling import voronoi_cells
+    from .solvers.embedding import MeshPoints, field
+
+    plt = _pyplot()
+    if axes is None:
+        _, axes = plt.subplots(1, 2, figsize=(11, 5.5))
+    n = result.samples_a.shape[0]
+    colors = _cell_colors(n)
+    cells_a = voronoi_cells(a.geodesics, result.samples_a)
+    pts = MeshPoints(result.f_triangles, result.f_barycentric)
+    cells_b = jnp.argmin(field(_as_sampled_view(b), pts), axis=1)
+    _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
+    _draw_cells(axes[1], b.vertices, b.faces, cells_b, colors, result.f_points, titles[1])
+    return axes
+
+
+def _as_sampled_view(shape):
+    """The two fields ``field`` reads (faces, geodesics) of a Shape."""
+    import types
+
+    return types.SimpleNamespace(faces=shape.faces, geodesics=shape.geodesics)
+
+
+def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space (2-D MDS of the distances)"):
+    """Points in the plane whose distances approximate the matrix D (classical MDS), as in the
+    paper's Fig. 9; coloured by ``labels`` when given.  Returns the axes."""
+    import jax.numpy as jnp
+
+    from .solvers.mds import classical_mds
+
+    plt = _pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 6))
+    D = np.asarray(D, dtype=np.float64)
+    X = np.asarray(classical_mds(jnp.asarray(D, jnp.float32), 2))
+    if labels is not None:
+        uniq = sorted(set(labels))
+        cmap = plt.get_cmap("tab10" if len(uniq) <= 10 else "tab20")
+        for k, u in enumerate(uniq):
+            m = np.array([lab == u for lab in labels])
+            ax.scatter(X[m, 0], X[m, 1], s=40, color=cmap(k % cmap.N), label=str(u), edgecolors="k", linewidths=0.4)
+        ax.legend(fontsize=8, loc="best")
+    else:
+        ax.scatter(X[:, 0], X[:, 1], s=40, edgecolors="k", linewidths=0.4)
+    if names is not None and len(names) <= 40:
+        for (x, y), nm in zip(X, names):
+            ax.annotate(str(nm), (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_aspect("equal")
+    ax.set_title(title)
     return ax
 
 

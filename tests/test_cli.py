@@ -12,7 +12,7 @@ from gmds_jax import datasets
 from gmds_jax.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"]])
 def test_help(args):
     out = subprocess.run([sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True)
     assert "usage: gmds-jax" in out.stdout
@@ -64,3 +64,37 @@ def test_demo_writes_report(tmp_path):
         assert r["voronoi_area_sum"] == pytest.approx(r["mesh_area"], rel=1e-4)
         assert r["mesh_area"] == pytest.approx(r["mask_pixels"], rel=0.02)
     assert (tmp_path / "shapes.png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def image_folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("shapes")
+    for name, cls, seed in (("b_quad1.png", "quadruped", 10), ("a_quad0.png", "quadruped", 11), ("c_antler.png", "antler", 20)):
+        art = datasets.articulated_shape(cls, seed=seed)
+        Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(folder / name)
+    return folder
+
+
+def test_compare_json_has_the_contract_keys(image_folder, capsys):
+    a, b = image_folder / "a_quad0.png", image_folder / "c_antler.png"
+    assert main(["compare", str(a), str(b), "--json", "--n-vertices", "450"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert {"gromov_hausdorff", "canonical_forms", "salukwadze", "seconds"} <= set(info)
+    assert info["gromov_hausdorff"] > 0 and info["canonical_forms"] > 0 and info["units"] == "unit-area shapes"
+
+
+def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
+    out = tmp_path / "D.npy"
+    space = tmp_path / "space.png"
+    assert main(["matrix", str(image_folder), "--out", str(out), "--plot", str(space), "--n-vertices", "450"]) == 0
+    D = np.load(out)
+    names = (tmp_path / "D.names.txt").read_text().split()
+    assert names == ["a_quad0.png", "b_quad1.png", "c_antler.png"]  # sorted file names
+    assert D.shape == (3, 3) and np.array_equal(D, D.T) and D[0, 1] < D[0, 2]
+    assert space.stat().st_size > 5_000
+    fig = tmp_path / "corr.png"
+    assert main(["correspond", str(image_folder / "a_quad0.png"), str(image_folder / "b_quad1.png"), "--plot", str(fig), "--n-vertices", "450"]) == 0
+    assert fig.stat().st_size > 10_000
+    assert main(["matrix", str(image_folder), "--out", str(tmp_path / "P.npy"), "--kind", "partial"]) == 2
+    assert "not implemented" in capsys.readouterr().err
+    assert not (tmp_path / "P.npy").exists()

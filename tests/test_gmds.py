@@ -1,0 +1,135 @@
+"""GMDS building blocks: the simplex QP, monotone sweeps, hopping, IRLS weights, initialisation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import gmds_jax as gj
+from gmds_jax.losses import irls_weights, rho
+from gmds_jax.problems import pad_sampled
+from gmds_jax.solvers import gh
+from gmds_jax.solvers.embedding import MeshPoints, place_at_vertices, points_xy, simplex_qp, sweep, vertex_to_points
+
+
+def _grid_min(H, h, n=120):
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    m = u + v <= 1
+    B = np.stack([u[m], v[m], 1 - u[m] - v[m]], 1)
+    c = np.einsum("ni,ij,nj->n", B, H, B) - 2 * B @ h
+    return c.min()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 3))
+def test_simplex_qp_is_the_constrained_minimum(seed, rank):
+    rng = np.random.default_rng(seed)
+    C = rng.normal(size=(3, rank))
+    H = C @ C.T  # PSD, possibly singular like a GMDS block with few terms
+    h = rng.normal(size=3) * 2
+    with jax.enable_x64(True):
+        b, cost = simplex_qp(jnp.asarray(H), jnp.asarray(h))
+        b, cost = np.asarray(b), float(cost)
+    assert np.all(b >= 0) and abs(b.sum() - 1) < 1e-9
+    assert abs(cost - (b @ H @ b - 2 * h @ b)) < 1e-8
+    assert cost <= _grid_min(H, h) + 1e-9  # never worse than a fine grid of the triangle
+
+
+@pytest.mark.parametrize("loss,kw", [("lp", {"p": 3.0}), ("huber", {"eps": 0.7}), ("geman_mcclure", {"eps": 0.7})])
+def test_irls_weights_are_rho_prime_over_2r(loss, kw):
+    r = jnp.linspace(-3.0, 3.0, 41) + 0.013
+    grad = jax.vmap(jax.grad(lambda x: rho(x, loss, **kw)))(r)
+    w = irls_weights(r, loss, scale=1.0, **kw)
+    # Equal up to one constant factor (which does not change the weighted problem; L_p drops p/2).
+    c = 2.0 / kw["p"] if loss == "lp" else 1.0
+    np.testing.assert_allclose(w, c * grad / (2 * r), rtol=1e-4, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    arts = [gj.datasets.articulated_shape("quadruped", seed=s) for s in (1, 2)]
+    shapes = [gj.load_shape(a.mask, n_vertices=400) for a in arts]
+    return arts, shapes, [gj.sampled(s, 20) for s in shapes]
+
+
+def _stress(A, B, f, DA, weights):
+    from gmds_jax.solvers.embedding import point_to_point
+
+    r = np.asarray(point_to_point(B.geodesics, B.faces, f, f)) - np.asarray(DA)
+    return float(np.sum(weights * r * r))
+
+
+def test_sweeps_never_increase_the_stress_and_points_stay_on_the_mesh(pair):
+    _, _, (A, B) = pair
+    n = A.n_samples
+    DA = A.sample_geodesics()
+    rng = np.random.default_rng(0)
+    f = place_at_vertices(B, B.samples[rng.permutation(n)])  # a poor start: lots of moving
+    w = np.ones((n, n)) - np.eye(n)
+    targets = jnp.concatenate([DA, jnp.zeros((n, 1))], 1)
+    weights = jnp.concatenate([jnp.asarray(w, DA.dtype), jnp.zeros((n, 1))], 1)
+    run = jax.jit(lambda f: sweep(f, B, B.samples[:1], targets, weights, 1))
+    values = [_stress(A, B, f, DA, w)]
+    faces_seen = set(np.asarray(f.faces).tolist())
+    for _ in range(6):
+        f = run(f)
+        values.append(_stress(A, B, f, DA, w))
+        faces_seen |= set(np.asarray(f.faces).tolist())
+        bary = np.asarray(f.bary)
+        assert np.all(bary >= 0) and np.allclose(bary.sum(1), 1, atol=1e-5)
+        assert np.all((np.asarray(f.faces) >= 0) & (np.asarray(f.faces) < B.faces.shape[0]))
+    assert all(b <= a * (1 + 1e-5) for a, b in zip(values, values[1:])), values
+    assert values[-1] < 0.9 * values[0]  # from a random permutation: a local minimum, but lower
+    assert len(faces_seen) > 2 * n  # points hopped between faces
+
+
+def test_discrete_initialisation_maps_a_shape_onto_itself(pair):
+    from gmds_jax.solvers.init import best_discrete_maps
+
+    _, _, (A, _) = pair
+    maps, dis = best_discrete_maps(A, A, 5, 4, 1.0, 16)
+    assert float(dis[0]) == pytest.approx(0.0, abs=1e-5)
+    np.testing.assert_array_equal(np.asarray(maps[0]), np.asarray(A.samples[:5]))
+
+
+def test_levels():
+    assert gh.levels_for(50, 6) == (6, 12, 24, 50)
+    assert gh.levels_for(20, 6) == (6, 12, 20)
+    assert gh.levels_for(6, 6) == (6,)
+
+
+def test_padding_does_not_change_the_solution(pair):
+    _, _, (A, B) = pair
+    opts = gj.GMDSOptions(rounds=3)
+    solve = jax.jit(gh.solve_gh, static_argnames="opts")
+    base = solve(A, B, opts)
+    Ap = pad_sampled(A, A.vertices.shape[0] + 37, A.faces.shape[0] + 50, A.fan.shape[1] + 3)
+    Bp = pad_sampled(B, B.vertices.shape[0] + 11, B.faces.shape[0] + 70, B.fan.shape[1] + 1)
+    padded = solve(Ap, Bp, opts)
+    assert float(padded.distance) == pytest.approx(float(base.distance), rel=1e-5)
+    np.testing.assert_array_equal(np.asarray(padded.f.faces), np.asarray(base.f.faces))
+    np.testing.assert_allclose(points_xy(Bp, padded.f), points_xy(B, base.f), atol=1e-4)
+
+
+def test_vmap_over_pairs_equals_one_by_one(pair):
+    _, _, (A, B) = pair
+    opts = gj.GMDSOptions(rounds=2)
+    size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
+    Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
+    stack_a = jax.tree.map(lambda a, b: jnp.stack([a, b]), Ap, Ap)
+    stack_b = jax.tree.map(lambda a, b: jnp.stack([a, b]), Bp, Ap)
+    batched = jax.jit(jax.vmap(lambda a, b: gh.solve_gh(a, b, opts).distance))(stack_a, stack_b)
+    one = jax.jit(gh.solve_gh, static_argnames="opts")
+    assert float(batched[0]) == pytest.approx(float(one(A, B, opts).distance), rel=1e-5)
+    assert float(batched[1]) == pytest.approx(0.0, abs=1e-4)
+
+
+def test_mesh_points_helpers(pair):
+    _, shapes, (A, _) = pair
+    pts = place_at_vertices(A, A.samples)
+    np.testing.assert_allclose(points_xy(A, pts), A.vertices[A.samples])
+    d = vertex_to_points(A.geodesics, A.faces, A.samples, pts)
+    np.testing.assert_allclose(d, A.sample_geodesics(), atol=1e-4)
+    assert isinstance(pts, MeshPoints)
