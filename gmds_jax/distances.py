@@ -84,6 +84,13 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
     return opts
 
 
+def check_dtypes(*shapes) -> None:
+    """Raise ``ValueError`` when shapes mix dtypes (checked before any computation)."""
+    dtypes = {str(x.geodesics.dtype) for x in shapes if hasattr(x, "geodesics")}
+    if len(dtypes) > 1:
+        raise ValueError(f"the shapes have different dtypes ({', '.join(sorted(dtypes))}); load all with the same dtype")
+
+
 def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
     if isinstance(x, Sampled):
         if x.n_samples != n_samples:
@@ -136,6 +143,7 @@ def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float 
     Returns a ``GHResult``; ``d(a, b) == d(b, a)`` exactly (pairs are solved in a canonical order).
     """
     opts = gmds_options(loss, p=p, eps=eps, **options)
+    check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
     check_pair(A, B)
     if fingerprint(A) > fingerprint(B):
@@ -158,6 +166,7 @@ def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> flo
     translations (the paper's baseline, §3.2).  ``dim`` must be 2."""
     if dim != 2:
         raise ValueError(f"only dim=2 canonical forms are supported, got dim={dim}")
+    check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
     check_pair(A, B)
     Xa, _ = canonical_form(A.sample_geodesics(), dim)

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .distances import _bucketed, _prepare, canonical_form, fingerprint, gmds_options
+from .distances import _bucketed, _prepare, canonical_form, check_dtypes, fingerprint, gmds_options
 from .problems import Sampled, check_pair, pad_sampled
 from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
@@ -105,6 +105,7 @@ def pairwise_distances(
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
     opts = gmds_options(loss, **options) if kind == "gh" else None
+    check_dtypes(*shapes)
     prepared = prepare_shapes(shapes, n_samples if kind == "gh" else max(n_samples, 100), normalize)
     for x in prepared[1:]:
         check_pair(prepared[0], x)

@@ -88,17 +88,10 @@ def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", 
     colors = _cell_colors(n)
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
     pts = MeshPoints(result.f_triangles, result.f_barycentric)
-    cells_b = jnp.argmin(field(_as_sampled_view(b), pts), axis=1)
+    cells_b = jnp.argmin(field(b, pts), axis=1)
     _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
     _draw_cells(axes[1], b.vertices, b.faces, cells_b, colors, result.f_points, titles[1])
     return axes
-
-
-def _as_sampled_view(shape):
-    """The two fields ``field`` reads (faces, geodesics) of a Shape."""
-    import types
-
-    return types.SimpleNamespace(faces=shape.faces, geodesics=shape.geodesics)
 
 
 def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space (2-D MDS of the distances)"):

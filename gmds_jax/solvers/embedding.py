@@ -102,34 +102,41 @@ def _coefficients(X: Sampled, vids, pts: MeshPoints, other_vertices):
     return jnp.concatenate([to_pts, to_fixed], axis=1)
 
 
-def field(X: Sampled, pts: MeshPoints):
-    """(V, n) interpolated distances (eq. 29) from every vertex of X to each point: point j's
-    column is the barycentric combination of three rows of D (contiguous reads)."""
+def field(X, pts: MeshPoints):
+    """(V, n) interpolated distances (eq. 29) from every vertex of X (anything with ``faces``
+    and ``geodesics``) to each point: a barycentric combination of three rows of D."""
     return jnp.einsum("nc,ncv->vn", pts.bary, X.geodesics[X.faces[pts.faces]])
 
 
-def _update_point(i, state, X: Sampled, targets, weights):
-    """Block step for point i: exact QP in its face, then a hop if the descent leaves it.
-
-    ``state`` is (points, omega) with omega (V, R) the distances from every vertex to every
-    term (the n moving points, then the fixed vertices): the coefficients of point i's
-    quadratic in face t are omega[faces[t]]."""
-    pts, fixed_vertices = state
-    t = pts.faces[i]
-    verts = X.faces[t]
-    C = _coefficients(X, verts, pts, fixed_vertices)  # (3, R)
+def _block_step(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights) -> MeshPoints:
+    """Point i's exact QP in its face (eq. 32-33), the others fixed.  Point i's quadratic has
+    the coefficients C (3, R): distances from the face's vertices to the other points and the
+    fixed vertices."""
+    verts = X.faces[pts.faces[i]]
+    C = _coefficients(X, verts, pts, fixed_vertices)
     e, w = targets[i], weights[i]
     H = (C * w) @ C.T
     h = C @ (w * e)
     b_old = pts.bary[i]
     b_new, cost_new = simplex_qp(H, h)
     b = jnp.where(_quad(H, h, b_old) <= cost_new, b_old, b_new)  # monotone even under rounding
+    return MeshPoints(pts.faces, pts.bary.at[i].set(b))
 
-    # Hop (Algorithm 2, steps 8-17).  On an edge (one zero weight k): the face across the
-    # edge opposite vertex k, probed through its far vertex.  On a vertex: every incident face,
-    # probed through the fan's vertices.  Never across the boundary (no face there).  A hop
-    # is taken only into a face where the stress decreases: the directional derivative from
-    # p towards one of the face's vertices is negative (the descent test of step 13).
+
+def _hop(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights):
+    """Face change of point i (Algorithm 2, steps 8-17) without moving it: (face, bary).
+
+    On an edge (one zero weight k): the face across the edge opposite vertex k, probed through
+    its far vertex.  On a vertex: every incident face, probed through the next vertex of each
+    fan face (so every interior edge out of the vertex is probed once).  Never across the
+    boundary (no face there).  A hop is taken only into a face the stress decreases into: the
+    directional derivative from the point towards a vertex of that face is negative (the
+    descent test of step 13).  Hops leave every point where it is, so all points can hop at
+    once, each tested against the others' current positions.
+    """
+    t = pts.faces[i]
+    b = pts.bary[i]
+    verts = X.faces[t]
     zero = b == 0
     n_zero = jnp.sum(zero)
     k = jnp.argmax(zero)
@@ -139,34 +146,33 @@ def _update_point(i, state, X: Sampled, targets, weights):
     fan = X.fan[v]
     fv = X.faces[jnp.maximum(fan, 0)]  # (W, 3)
     kv = jnp.argmax(fv == v, axis=1)
-    fan_u = jnp.take_along_axis(fv, ((kv + 1) % 3)[:, None], 1)[:, 0]  # next vertex CCW in each fan face
+    fan_u = jnp.take_along_axis(fv, ((kv + 1) % 3)[:, None], 1)[:, 0]
     far = jnp.sum(X.faces[jnp.maximum(across, 0)]) - verts[(k + 1) % 3] - verts[(k + 2) % 3]
     pad = jnp.full((W - 1,), -1, jnp.int32)
     edge_u = jnp.concatenate([jnp.where(across >= 0, far, -1)[None].astype(jnp.int32), pad])
     edge_t = jnp.concatenate([across[None].astype(jnp.int32), pad])
-    # A vertex probes each fan face through its next vertex; the previous one is the next
-    # vertex of the neighbouring fan face, so every edge out of v is probed once.
     cand_u = jnp.where(n_zero == 2, jnp.where(fan >= 0, fan_u, -1), jnp.where(n_zero == 1, edge_u, -1))
     cand_t = jnp.where(n_zero == 2, fan, jnp.where(n_zero == 1, edge_t, -1))
-    ok = cand_u >= 0
+    C = _coefficients(X, verts, pts, fixed_vertices)  # (3, R)
     Cu = _coefficients(X, jnp.maximum(cand_u, 0), pts, fixed_vertices)  # (W, R)
+    e, w = targets[i], weights[i]
     cp = b @ C
     wres = w * (cp - e)
     slope = 2.0 * (Cu - cp) @ wres
     scale = jnp.abs(Cu - cp) @ jnp.abs(wres)
-    xy = b @ X.vertices[verts]
-    length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - xy, axis=-1)
-    rate = jnp.where(ok & (slope < -1e-6 * scale) & (length > 1e-6 * X.diameter), slope / jnp.where(length > 0, length, 1.0), jnp.inf)
+    length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - b @ X.vertices[verts], axis=-1)
+    ok = (cand_u >= 0) & (slope < -1e-6 * scale) & (length > 1e-6 * X.diameter)
+    rate = jnp.where(ok, slope / jnp.where(length > 0, length, 1.0), jnp.inf)  # per unit length
     best = jnp.argmin(rate)
     hop = jnp.isfinite(rate[best])
     t_new = jnp.where(hop, cand_t[best], t)
     same = (verts[:, None] == X.faces[t_new][None, :]).astype(b.dtype)
-    b = jnp.where(hop, b @ same, b)  # the same point in the new face's barycentric frame
-    return MeshPoints(pts.faces.at[i].set(t_new), pts.bary.at[i].set(b)), fixed_vertices
+    return t_new, jnp.where(hop, b @ same, b)  # the same point in the new face's frame
 
 
 def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweeps: int = 1) -> MeshPoints:
-    """``n_sweeps`` Gauss-Seidel sweeps of block steps over all points (eq. 31-33).
+    """``n_sweeps`` Gauss-Seidel sweeps of block steps over all points (eq. 31-33), each
+    followed by the face hops of all points.
 
     Args:
       pts: n points on X.
@@ -176,9 +182,11 @@ def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweep
       weights: (n, n + m) non-negative weights (zero on the diagonal and for inactive terms).
     """
     n = pts.faces.shape[0]
+    points = jnp.arange(n)
 
-    def body(step, state):
-        return _update_point(step % n, state, X, targets, weights)
+    def one_sweep(_, pts):
+        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, X, fixed_vertices, targets, weights), pts)
+        faces, bary = jax.vmap(lambda i: _hop(i, pts, X, fixed_vertices, targets, weights))(points)
+        return MeshPoints(faces, bary)
 
-    pts, _ = jax.lax.fori_loop(0, n * n_sweeps, body, (pts, fixed_vertices))
-    return pts
+    return jax.lax.fori_loop(0, n_sweeps, one_sweep, pts)

@@ -110,21 +110,37 @@ def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str 
     return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
 
 
-def _score(A, B, f, g, opts: GMDSOptions):
+def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions):
     """What the solver minimises: the max distortion for L∞, the stress otherwise."""
-    dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g, opts.loss, opts.p, opts.eps)
-    return jnp.maximum(jnp.maximum(dis_f, dis_g), dis_fg) if opts.loss == "linf" else stress
+    if opts.loss == "linf":
+        return jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
+    def s(r, w):
+        return jnp.sum(w * rho(r, opts.loss, p=opts.p, eps=opts.eps))
+    return 0.5 * s(r_f, jnp.outer(mu, mu)) + 0.5 * s(r_g, jnp.outer(nu, nu)) + s(r_m, jnp.outer(mu, nu))
+
+
+def _score(A, B, f, g, opts: GMDSOptions):
+    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
+    return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts)
 
 
 def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions):
-    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B."""
+    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B;
+    returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round)."""
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
     mu, nu = A.measure, B.measure
     schedule = jnp.asarray(LINF_SCHEDULE, DA.dtype)
+    eye_n = 1 - jnp.eye(mu.shape[0], dtype=DA.dtype)
+    eye_m = 1 - jnp.eye(nu.shape[0], dtype=DA.dtype)
+
+    def keep_best(best, f, g, score):
+        better = score < best[2]
+        return jax.tree.map(lambda new, old: jnp.where(better, new, old), (f, g, score), best)
 
     def one_round(r, state):
         f, g, best = state
         r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
+        best = keep_best(best, f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts))
         # One scale for all three families keeps their relative weights (L_p, L∞).
         scale = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
         p = schedule[jnp.minimum(r, len(LINF_SCHEDULE) - 1)] if opts.loss == "linf" else opts.p
@@ -132,21 +148,17 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
         def w(res):
             return irls_weights(res, opts.loss, p=p, eps=opts.eps, scale=scale)
 
-        w_f = jnp.outer(mu, mu) * w(r_f) * (1 - jnp.eye(mu.shape[0], dtype=DA.dtype))
-        w_g = jnp.outer(nu, nu) * w(r_g) * (1 - jnp.eye(nu.shape[0], dtype=DA.dtype))
+        w_f = jnp.outer(mu, mu) * w(r_f) * eye_n
+        w_g = jnp.outer(nu, nu) * w(r_g) * eye_m
         w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m)
         f = sweep(f, B, B.samples, jnp.concatenate([DA, d_a_g], 1), jnp.concatenate([w_f, w_m], 1), opts.sweeps)
         d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)
         g = sweep(g, A, A.samples, jnp.concatenate([DB, d_b_f], 1), jnp.concatenate([w_g, w_m.T], 1), opts.sweeps)
-        # Keep the best maps seen (IRLS for L∞ need not decrease the max at every round).
-        score = _score(A, B, f, g, opts)
-        better = score < best[2]
-        best = jax.tree.map(lambda new, old: jnp.where(better, new, old), (f, g, score), best)
         return f, g, best
 
-    start = (f, g, _score(A, B, f, g, opts))
-    _, _, best = jax.lax.fori_loop(0, opts.rounds, one_round, (f, g, start))
-    return best
+    start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
+    f, g, best = jax.lax.fori_loop(0, opts.rounds, one_round, (f, g, start))
+    return keep_best(best, f, g, _score(A, B, f, g, opts))
 
 
 def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int) -> MeshPoints:
@@ -174,18 +186,29 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
     g_vertices, _ = best_discrete_maps(B, A, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
     n_hyp = 2 if opts.reflections else 1
 
-    def refine(fv, gv):
-        f, g = place_at_vertices(B, fv), place_at_vertices(A, gv)
-        for level, n in enumerate(sizes):
-            a, b = _prefix(A, n), _prefix(B, n)
-            if level > 0:
-                f, g = _extend(f, a, b, n), _extend(g, b, a, n)
-            f, g, _ = _irls(a, b, f, g, opts)
-        return f, g
+    def level(n, f, g, first):
+        a, b = _prefix(A, n), _prefix(B, n)
+        if not first:
+            f, g = _extend(f, a, b, n), _extend(g, b, a, n)
+        return _irls(a, b, f, g, opts)
 
-    fs, gs = jax.vmap(refine)(f_vertices[:n_hyp], g_vertices[:n_hyp])
-    scores = jax.vmap(lambda f, g: _score(A, B, f, g, opts))(fs, gs)
-    k = jnp.argmin(scores)
-    f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    def coarse(fv, gv):
+        f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None
+        for k, n in enumerate(sizes[:-1]):
+            f, g, score = level(n, f, g, k == 0)
+        return f, g, score
+
+    if len(sizes) == 1:
+        fs, gs, scores = jax.vmap(lambda fv, gv: level(sizes[0], place_at_vertices(B, fv), place_at_vertices(A, gv), True))(
+            f_vertices[:n_hyp], g_vertices[:n_hyp]
+        )
+        k = jnp.argmin(scores)
+        f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    else:
+        # Both orientations through the coarse levels; only the better one at full resolution.
+        fs, gs, scores = jax.vmap(coarse)(f_vertices[:n_hyp], g_vertices[:n_hyp])
+        k = jnp.argmin(scores)
+        f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+        f, g, _ = level(sizes[-1], f, g, False)
     dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
     return GHSolution(f, g, dis_f, dis_g, dis_fg, stress)
