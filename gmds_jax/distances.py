@@ -189,8 +189,3 @@ def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None
     opts = gmds_options(loss, p=p, **options)
     sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
     return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
-
-
-def canonical_order(A: Sampled, B: Sampled) -> bool:
-    """True when the pair (A, B) must be solved as (B, A)."""
-    return fingerprint(A) > fingerprint(B)

@@ -10,8 +10,6 @@ upper triangle of pairs is solved in vmapped chunks, each pair in the same canon
 from __future__ import annotations
 
 import functools
-from collections import defaultdict
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +71,32 @@ def _chunks(ia, ib, size):
         yield k, n, a, b
 
 
+def _group_padding(prepared: list[Sampled], spread: float = 1.5):
+    """Pad shapes to shared sizes: shapes whose bucketed vertex counts lie within ``spread``
+    of the smallest in their group share the group's largest sizes (one compile per pair of
+    groups; a folder meshed at one ``n_vertices`` is a single group).  Returns the padded
+    shapes and each one's group (K,)."""
+    padded = [_bucketed(x) for x in prepared]
+    width = max(x.fan.shape[1] for x in padded)
+    order = np.argsort([x.vertices.shape[0] for x in padded], kind="stable")
+    groups, current = [], [order[0]]
+    for k in order[1:]:
+        if padded[k].vertices.shape[0] <= spread * padded[current[0]].vertices.shape[0]:
+            current.append(k)
+        else:
+            groups.append(current)
+            current = [k]
+    groups.append(current)
+    out, group = list(padded), np.zeros(len(padded), int)
+    for index, g in enumerate(groups):
+        V = max(padded[k].vertices.shape[0] for k in g)
+        F = max(padded[k].faces.shape[0] for k in g)
+        for k in g:
+            out[k] = pad_sampled(padded[k], V, F, width)
+            group[k] = index
+    return out, group
+
+
 def pairwise_distances(
     shapes,
     *,
@@ -124,26 +148,16 @@ def pairwise_distances(
             D[first[k : k + n], second[k : k + n]] = np.asarray(_cf_chunk(forms, a, b))[:n]
             bar.update(n)
     else:
-        padded = [_bucketed(x) for x in prepared]
-        width = max(x.fan.shape[1] for x in padded)
-        padded = [pad_sampled(x, x.vertices.shape[0], x.faces.shape[0], width) for x in padded]
-        bucket = [(x.vertices.shape[0], x.faces.shape[0]) for x in padded]
-        groups = defaultdict(list)
-        for a, b in zip(first, second):
-            groups[(bucket[a], bucket[b])].append((a, b))
-        for (ba, bb), members in groups.items():
-            ids_a = sorted({a for a, _ in members})
-            ids_b = sorted({b for _, b in members})
-            pos_a = {s: k for k, s in enumerate(ids_a)}
-            pos_b = {s: k for k, s in enumerate(ids_b)}
-            stack_a = _stack([padded[s] for s in ids_a])
-            stack_b = _stack([padded[s] for s in ids_b])
-            ga = np.array([pos_a[a] for a, _ in members])
-            gb = np.array([pos_b[b] for _, b in members])
-            src_a = np.array([a for a, _ in members])
-            src_b = np.array([b for _, b in members])
-            for k, n, a, b in _chunks(ga, gb, batch_size):
-                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts))[:n]
+        padded, group = _group_padding(prepared)
+        stacks = {g: _stack([padded[k] for k in np.flatnonzero(group == g)]) for g in np.unique(group)}
+        position = np.zeros(K, int)
+        for g in np.unique(group):
+            position[group == g] = np.arange(np.sum(group == g))
+        for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
+            sel = (group[first] == ga) & (group[second] == gb)
+            src_a, src_b = first[sel], second[sel]
+            for k, n, a, b in _chunks(position[src_a], position[src_b], batch_size):
+                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(_gh_chunk(stacks[ga], stacks[gb], a, b, opts))[:n]
                 bar.update(n)
     bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)

@@ -12,7 +12,6 @@ vertices are masked out of every search).
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -143,12 +142,7 @@ def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sa
 
 
 def check_pair(a: Sampled, b: Sampled) -> None:
-    """Raise ``ValueError`` when two prepared shapes cannot be compared."""
-    if a.geodesics.dtype != b.geodesics.dtype:
-        raise ValueError(
-            f"the two shapes have different dtypes ({a.geodesics.dtype} and {b.geodesics.dtype}); "
-            "load both with the same dtype"
-        )
+    """Raise ``ValueError`` when a prepared shape has a non-finite geodesic matrix."""
     for name, x in (("first", a), ("second", b)):
-        if not bool(jax.numpy.all(jnp.isfinite(x.geodesics))):
+        if not bool(jnp.all(jnp.isfinite(x.geodesics))):
             raise ValueError(f"the {name} shape's geodesic matrix has non-finite entries")

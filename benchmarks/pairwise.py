@@ -1,0 +1,170 @@
+"""Gromov-Hausdorff pairs per second: batched GMDS (gmds_jax) vs POT's exact Gromov-Wasserstein.
+
+    python benchmarks/pairwise.py [--n-samples 25 50 100 200] [--pairs 64] [--pairs-large 8]
+                                  [--batch-size 16] [--batch-sizes 1 8 32] [--repeats 3]
+
+Shapes: the built-in articulated silhouettes (5 classes × 4 poses, seed 0) at ``--n-vertices``,
+unit-area normalised as in ``pairwise_distances``.  The same random pairs are solved by
+  * gmds_jax: ``pairwise._gh_chunk`` (jitted, vmapped over ``--batch-size`` pairs; all shapes
+    padded to one size, so one compile per (N, batch size)); compiled and warm, median of
+    ``--repeats``;
+  * POT: ``ot.gromov.gromov_wasserstein`` (square loss) looped over the pairs, on the same
+    N-sample geodesic matrices with the Voronoi measures as weights; median of ``--repeats``.
+Quality, on the same objective: the GH distortion ½·max{dis f, dis g, dis(f, g)}.  gmds_jax
+reports it for its maps (points anywhere on the meshes, interpolated distances); POT's
+coupling T is turned into maps f = argmax of each row, g = argmax of each column (sample to
+sample) and their distortion is evaluated on the sample matrices.  "within 5 %" = how often a
+method's value is ≤ 1.05 × the smaller of the two for that pair (lower is better).
+N ≥ 100 uses ``--pairs-large`` pairs.  Then time per pair vs batch size at N = 50.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import ot
+
+import gmds_jax as gj
+from gmds_jax.distances import _bucketed, gmds_options
+from gmds_jax.pairwise import _gh_chunk, _stack, prepare_shapes
+from gmds_jax.problems import pad_sampled
+
+CLASSES = ("human", "quadruped", "star", "tongs", "snake")
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def padded_stack(prepared):
+    xs = [_bucketed(x) for x in prepared]
+    V = max(x.vertices.shape[0] for x in xs)
+    F = max(x.faces.shape[0] for x in xs)
+    W = max(x.fan.shape[1] for x in xs)
+    return _stack([pad_sampled(x, V, F, W) for x in xs])
+
+
+def gmds_runner(stack, ia, ib, batch, opts):
+    chunks = []
+    for k in range(0, len(ia), batch):
+        a, b = ia[k : k + batch], ib[k : k + batch]
+        n = len(a)
+        if n < batch:  # pad by repeating the last pair: one compile per batch size
+            a = np.concatenate([a, np.full(batch - n, a[-1])])
+            b = np.concatenate([b, np.full(batch - n, b[-1])])
+        chunks.append((n, jnp.asarray(a), jnp.asarray(b)))
+
+    def run():
+        out = [_gh_chunk(stack, stack, a, b, opts) for _, a, b in chunks]
+        return np.concatenate([np.asarray(o)[:n] for (n, _, _), o in zip(chunks, out)])
+
+    return run
+
+
+def discrete_gh(DA, DB, f, g):
+    """½ max distortion of sample maps f: A → B, g: B → A (index arrays)."""
+    dis_f = np.max(np.abs(DA - DB[np.ix_(f, f)]))
+    dis_g = np.max(np.abs(DB - DA[np.ix_(g, g)]))
+    dis_fg = np.max(np.abs(DA[:, g] - DB[f, :]))  # d_A(s_i, g(q_k)) − d_B(f(s_i), q_k)
+    return 0.5 * max(dis_f, dis_g, dis_fg)
+
+
+def pot_runner(Cs, ps, ia, ib):
+    def run():
+        out = []
+        for i, j in zip(ia, ib):
+            T, log = ot.gromov.gromov_wasserstein(Cs[i], Cs[j], ps[i], ps[j], loss_fun="square_loss", log=True)
+            out.append((T, log["gw_dist"]))
+        return out
+
+    return run
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n-samples", type=int, nargs="+", default=[25, 50, 100, 200])
+    ap.add_argument("--pairs", type=int, default=64)
+    ap.add_argument("--pairs-large", type=int, default=8, help="pairs for N >= 100")
+    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 8, 32])
+    ap.add_argument("--n-vertices", type=int, default=600)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    data = gj.datasets.make_dataset(CLASSES, 4, seed=0)
+    shapes = [gj.load_shape(s.mask, n_vertices=args.n_vertices) for s in data]
+    K = len(shapes)
+    iu, ju = np.triu_indices(K, 1)
+    order = np.random.default_rng(args.seed).permutation(len(iu))
+    opts = gmds_options("linf")
+    print(f"{K} built-in shapes ({', '.join(CLASSES)} × 4), ~{args.n_vertices} vertices; CPU: {jax.devices()[0]}, "
+          f"{jax.device_count()} device(s); POT {ot.__version__}; GMDS batch {args.batch_size}")
+
+    results = []
+    for N in args.n_samples:
+        P = args.pairs if N < 100 else min(args.pairs, args.pairs_large)
+        sel = order[:P]
+        ia, ib = iu[sel], ju[sel]
+        prepared = prepare_shapes(shapes, N, "area")
+        stack = padded_stack(prepared)
+        run = gmds_runner(stack, ia, ib, min(args.batch_size, P), opts)
+        t0 = time.perf_counter()
+        d_gmds = run()
+        t_first = time.perf_counter() - t0
+        t_gmds = median_time(run, args.repeats)
+        Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
+        ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
+        prun = pot_runner(Cs, ps, ia, ib)
+        pot = prun()
+        t_pot = median_time(prun, args.repeats)
+        d_pot = np.array([discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0)) for (T, _), i, j in zip(pot, ia, ib)])
+        best = np.minimum(d_gmds, d_pot)
+        results.append(dict(N=N, P=P, t_gmds=t_gmds, t_first=t_first, t_pot=t_pot, d_gmds=d_gmds, d_pot=d_pot,
+                            ok_gmds=np.mean(d_gmds <= 1.05 * best), ok_pot=np.mean(d_pot <= 1.05 * best),
+                            gw=np.array([g for _, g in pot])))
+        print(f"  N={N}: {P} pairs done (first GMDS call incl. compile {t_first:.1f} s)", flush=True)
+
+    print("\n### Throughput and quality (GH distortion ½·max dis, lower is better)\n")
+    print("| N | pairs | GMDS pairs/s | POT GW pairs/s | ratio GMDS ÷ POT | GMDS ms/pair | POT ms/pair "
+          "| GMDS compile s | median GH GMDS | median GH POT-map | GMDS within 5 % | POT within 5 % | GMDS < POT |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        g, p = r["P"] / r["t_gmds"], r["P"] / r["t_pot"]
+        print(f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
+              f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {np.median(r['d_gmds']):.4f} | "
+              f"{np.median(r['d_pot']):.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
+              f"{100 * np.mean(r['d_gmds'] < r['d_pot']):.0f} % |")
+
+    # time per pair vs batch size (N = 50, or the first N given)
+    N = 50 if 50 in args.n_samples else args.n_samples[0]
+    prepared = prepare_shapes(shapes, N, "area")
+    stack = padded_stack(prepared)
+    rows = []
+    for b in args.batch_sizes:
+        P = max(b, min(args.pairs, 2 * b if b >= 8 else 8))
+        sel = order[:P]
+        run = gmds_runner(stack, iu[sel], ju[sel], b, opts)
+        t0 = time.perf_counter()
+        run()
+        first = time.perf_counter() - t0
+        t = median_time(run, args.repeats)
+        rows.append((b, P, t, first))
+    print(f"\n### GMDS time per pair vs batch size (N = {N})\n")
+    print("| batch size | pairs | ms / pair | pairs/s | compile s |")
+    print("|---|---|---|---|---|")
+    for b, P, t, first in rows:
+        print(f"| {b} | {P} | {1e3 * t / P:.1f} | {P / t:.2f} | {first - t:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
