@@ -81,6 +81,8 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
         raise ValueError("need init_points >= 3, candidates >= 1 and candidates**init_points <= 2e6 (the exhaustive search)")
     if opts.rounds < 1 or opts.sweeps < 1:
         raise ValueError("rounds and sweeps must be >= 1")
+    if not 1 <= opts.hypotheses <= 4:
+        raise ValueError(f"hypotheses must be 1 to 4, got {opts.hypotheses}")
     return opts
 
 

@@ -38,6 +38,8 @@ class GMDSOptions:
       rounds: IRLS rounds per level; sweeps: Gauss-Seidel sweeps per round.
       mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
       reflections: also refine the best orientation-reversing initial map, keep the better.
+      hypotheses: initial maps refined through the coarse levels (4, default: per orientation the
+        best and a second, different map; 2: the best per orientation); the best goes on.
     """
 
     loss: str = "linf"
@@ -51,6 +53,7 @@ class GMDSOptions:
     sweeps: int = 2
     mixed_weight: float = 1.0
     reflections: bool = True
+    hypotheses: int = 4
 
 
 class GHSolution(eqx.Module):
@@ -182,9 +185,9 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
         raise ValueError(f"both shapes need the same number of samples, got {N} and {M}")
     sizes = levels_for(N, opts.init_points)
     n0 = sizes[0]
-    f_vertices, _ = best_discrete_maps(A, B, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
-    g_vertices, _ = best_discrete_maps(B, A, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
-    n_hyp = 2 if opts.reflections else 1
+    n_hyp = opts.hypotheses if opts.reflections else 1
+    f_vertices, _ = best_discrete_maps(A, B, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins, n_maps=max(n_hyp, 2))
+    g_vertices, _ = best_discrete_maps(B, A, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins, n_maps=max(n_hyp, 2))
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)

@@ -55,12 +55,12 @@ def _signed_areas(xy, triples):
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
-def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256):
+def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256, n_maps: int = 2):
     """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
 
-    Returns (2, n0) vertex indices of B: the best orientation-preserving map and the best
-    orientation-reversing one among the ``n_top`` best (the best overall twice if they all have
-    one orientation), and
+    Returns (n_maps, n0) vertex indices of B (n_maps ≤ 4): the best orientation-preserving and
+    orientation-reversing maps among the ``n_top`` best, then for each orientation the best
+    map that differs from it in at least half of the images (repeats where none exists), and
     their (2,) distortions max_ij |d_A(s_i, s_j) − d_B(π_i, π_j)|.
     """
     cand = candidates(A, B, n0, k, radius_fraction, bins)  # (n0, k)
@@ -79,9 +79,15 @@ def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction:
     area_b = _signed_areas(B.vertices[B.samples][pi[top]], triples)  # (top, T)
     preserving = area_b @ area_a >= 0
     d_top = dis[top]
-    pos = jnp.argmin(jnp.where(preserving, d_top, jnp.inf))
-    neg = jnp.argmin(jnp.where(preserving, jnp.inf, d_top))
-    pos = jnp.where(jnp.any(preserving), pos, 0)
-    neg = jnp.where(jnp.any(~preserving), neg, 0)
-    chosen = top[jnp.stack([pos, neg])]
+    maps = pi[top]  # (top, n0)
+    chosen = []
+    for o in (preserving, ~preserving):
+        first = jnp.argmin(jnp.where(o, d_top, jnp.inf))
+        chosen.append(jnp.where(jnp.any(o), first, 0))
+    for o, first in zip((preserving, ~preserving), list(chosen)):
+        # A second, different map of the same orientation: other images for half the points.
+        far = jnp.sum(maps != maps[first], axis=1) >= (n0 + 1) // 2
+        second = jnp.argmin(jnp.where(o & far, d_top, jnp.inf))
+        chosen.append(jnp.where(jnp.any(o & far), second, first))
+    chosen = top[jnp.stack(chosen[:n_maps])]
     return B.samples[pi[chosen]], dis[chosen]
