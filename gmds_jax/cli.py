@@ -64,12 +64,13 @@ def _load(path, args):
     return gj.load_shape(path, n_vertices=args.n_vertices, threshold=args.threshold, foreground=args.foreground, geodesic_method=args.geodesics)
 
 
-def _scaled(shape, args):
-    """``Sampled`` shape, rescaled to unit area when --normalize area."""
+def _scaled(shape, args, n_samples=None):
+    """``Sampled`` shape (``n_samples``, default --n-samples), rescaled to unit area when
+    --normalize area."""
     import gmds_jax as gj
 
     scale = 1.0 / float(shape.area) ** 0.5 if args.normalize == "area" else None
-    return gj.sampled(shape, args.n_samples, scale=scale)
+    return gj.sampled(shape, n_samples or args.n_samples, scale=scale)
 
 
 def _unscaled_result(result, args, shape_a, shape_b):
@@ -93,7 +94,8 @@ def _cmd_compare(args) -> int:
     a, b = _load(args.a, args), _load(args.b, args)
     A, B = _scaled(a, args), _scaled(b, args)
     result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
-    cf = gj.canonical_forms_distance(_scaled_cf(a, args), _scaled_cf(b, args))
+    n_cf = max(100, args.n_samples)  # canonical forms: more samples for the Hausdorff distance
+    cf = gj.canonical_forms_distance(_scaled(a, args, n_cf), _scaled(b, args, n_cf), n_samples=n_cf)
     seconds = time.perf_counter() - t0
     info = {
         "a": os.fspath(args.a),
@@ -116,13 +118,6 @@ def _cmd_compare(args) -> int:
     if args.plot:
         _correspondence_figure(a, b, _unscaled_result(result, args, a, b), args.plot, info["gromov_hausdorff"])
     return 0
-
-
-def _scaled_cf(shape, args):
-    import gmds_jax as gj
-
-    scale = 1.0 / float(shape.area) ** 0.5 if args.normalize == "area" else None
-    return gj.sampled(shape, max(100, args.n_samples), scale=scale)
 
 
 def _correspondence_figure(a, b, result, path, distance):
