@@ -35,7 +35,8 @@ class GMDSOptions:
       init_points: n0, samples of the coarsest level placed by the discrete search.
       candidates: K descriptor matches per coarse point (the search visits K^n0 maps).
       descriptor_radius: R' as a fraction of the larger diameter; descriptor_bins: histogram bins.
-      rounds: IRLS rounds per level; sweeps: Gauss-Seidel sweeps per round.
+      rounds: IRLS rounds at full resolution, coarse_rounds at the coarser levels;
+        sweeps: Gauss-Seidel sweeps per round.
       mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
       reflections: also refine the best orientation-reversing initial map, keep the better.
       hypotheses: initial maps refined through the coarse levels (4, default: per orientation the
@@ -50,6 +51,7 @@ class GMDSOptions:
     descriptor_radius: float = 1.0
     descriptor_bins: int = 16
     rounds: int = 6
+    coarse_rounds: int = 6
     sweeps: int = 2
     mixed_weight: float = 1.0
     reflections: bool = True
@@ -127,7 +129,7 @@ def _score(A, B, f, g, opts: GMDSOptions):
     return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts)
 
 
-def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions):
+def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions, rounds: int):
     """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B;
     returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round)."""
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
@@ -160,7 +162,7 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
         return f, g, best
 
     start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
-    f, g, best = jax.lax.fori_loop(0, opts.rounds, one_round, (f, g, start))
+    f, g, best = jax.lax.fori_loop(0, rounds, one_round, (f, g, start))
     return keep_best(best, f, g, _score(A, B, f, g, opts))
 
 
@@ -193,7 +195,7 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
         a, b = _prefix(A, n), _prefix(B, n)
         if not first:
             f, g = _extend(f, a, b, n), _extend(g, b, a, n)
-        return _irls(a, b, f, g, opts)
+        return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds)
 
     def coarse(fv, gv):
         f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None
