@@ -31,16 +31,7 @@ from scipy.sparse.csgraph import dijkstra  # noqa: E402
 from gmds_jax.geometry import geodesics as geo  # noqa: E402
 from gmds_jax.geometry.mesh import face_edges  # noqa: E402
 from gmds_jax.preprocess import binarize, mask_to_polygon, triangulate_polygon  # noqa: E402
-
-
-def median_time(fn, repeats):
-    fn()  # compile / warm up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+from _timing import median_time  # noqa: E402
 
 
 def errors(d, ref, rows=None):

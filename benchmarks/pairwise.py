@@ -29,28 +29,17 @@ import numpy as np
 import ot
 
 import gmds_jax as gj
-from gmds_jax.distances import _bucketed, gmds_options
-from gmds_jax.pairwise import _gh_chunk, _stack, prepare_shapes
-from gmds_jax.problems import pad_sampled
+from _timing import median_time
+from gmds_jax.distances import gmds_options
+from gmds_jax.pairwise import _gh_chunk, _group_padding, _stack, prepare_shapes
 
 CLASSES = ("human", "quadruped", "star", "tongs", "snake")
 
 
-def median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
 def padded_stack(prepared):
-    xs = [_bucketed(x) for x in prepared]
-    V = max(x.vertices.shape[0] for x in xs)
-    F = max(x.faces.shape[0] for x in xs)
-    W = max(x.fan.shape[1] for x in xs)
-    return _stack([pad_sampled(x, V, F, W) for x in xs])
+    """All shapes in one padded stack (one compile), as ``pairwise_distances`` groups them."""
+    padded, _ = _group_padding(prepared, spread=float("inf"))
+    return _stack(padded)
 
 
 def gmds_runner(stack, ia, ib, batch, opts):
@@ -121,12 +110,12 @@ def main():
         t0 = time.perf_counter()
         d_gmds = run()
         t_first = time.perf_counter() - t0
-        t_gmds = median_time(run, args.repeats)
+        t_gmds = median_time(run, args.repeats, warmup=False)
         Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
         ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
         prun = pot_runner(Cs, ps, ia, ib)
         pot = prun()
-        t_pot = median_time(prun, args.repeats)
+        t_pot = median_time(prun, args.repeats, warmup=False)
         d_pot = np.array([discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0)) for (T, _), i, j in zip(pot, ia, ib)])
         best = np.minimum(d_gmds, d_pot)
         results.append(dict(N=N, P=P, t_gmds=t_gmds, t_first=t_first, t_pot=t_pot, d_gmds=d_gmds, d_pot=d_pot,
@@ -157,7 +146,7 @@ def main():
         t0 = time.perf_counter()
         run()
         first = time.perf_counter() - t0
-        t = median_time(run, args.repeats)
+        t = median_time(run, args.repeats, warmup=False)
         rows.append((b, P, t, first))
     print(f"\n### GMDS time per pair vs batch size (N = {N})\n")
     print("| batch size | pairs | ms / pair | pairs/s | compile s |")

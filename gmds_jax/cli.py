@@ -58,6 +58,13 @@ def _add_gh_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_pair_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("a", help="first image")
+    p.add_argument("b", help="second image")
+    _add_mesh_options(p)
+    _add_gh_options(p)
+
+
 def _load(path, args):
     import gmds_jax as gj
 
@@ -276,21 +283,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_shape)
 
     p = sub.add_parser("compare", help="Gromov-Hausdorff and canonical-forms distances between two silhouettes")
-    p.add_argument("a", help="first image")
-    p.add_argument("b", help="second image")
+    _add_pair_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (keys gromov_hausdorff, canonical_forms, salukwadze, seconds, ...)")
     p.add_argument("--plot", metavar="OUT.png", help="also write the correspondence figure")
-    _add_mesh_options(p)
-    _add_gh_options(p)
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("correspond", help="full correspondence between two silhouettes (figure: matching Voronoi cells)")
-    p.add_argument("a", help="first image")
-    p.add_argument("b", help="second image")
+    _add_pair_arguments(p)
     p.add_argument("--plot", metavar="OUT.png", required=True, help="figure to write")
     p.add_argument("--json", action="store_true", help="print the samples and their images as JSON")
-    _add_mesh_options(p)
-    _add_gh_options(p)
     p.set_defaults(func=_cmd_correspond)
 
     p = sub.add_parser("matrix", help="distance matrix of all images in a folder (rows in sorted file-name order)")

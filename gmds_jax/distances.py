@@ -14,12 +14,13 @@ import hashlib
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .geometry.mesh import Shape
 from .losses import check_loss
-from .problems import Sampled, bucket_size, check_pair, pad_sampled, sampled
+from .problems import Sampled, bucket_size, pad_sampled, sampled
 from .solvers.embedding import points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
@@ -97,6 +98,8 @@ def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
     if isinstance(x, Sampled):
         if x.n_samples != n_samples:
             raise ValueError(f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}")
+        if not bool(jnp.all(jnp.isfinite(x.geodesics))):  # ``sampled`` checks Shapes
+            raise ValueError("a prepared shape's geodesic matrix has non-finite entries")
         return x
     if not isinstance(x, Shape):
         raise TypeError(f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}")
@@ -147,7 +150,6 @@ def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float 
     opts = gmds_options(loss, p=p, eps=eps, **options)
     check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
-    check_pair(A, B)
     if fingerprint(A) > fingerprint(B):
         return _solve_result(_bucketed(B), _bucketed(A), opts).swapped()
     return _solve_result(_bucketed(A), _bucketed(B), opts)
@@ -170,7 +172,6 @@ def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> flo
         raise ValueError(f"only dim=2 canonical forms are supported, got dim={dim}")
     check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
-    check_pair(A, B)
     Xa, _ = canonical_form(A.sample_geodesics(), dim)
     Xb, _ = canonical_form(B.sample_geodesics(), dim)
     if fingerprint(A) > fingerprint(B):

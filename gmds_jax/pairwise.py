@@ -13,9 +13,10 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from .distances import _bucketed, _prepare, canonical_form, check_dtypes, fingerprint, gmds_options
-from .problems import Sampled, check_pair, pad_sampled
+from .problems import Sampled, pad_sampled
 from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
 
@@ -131,16 +132,12 @@ def pairwise_distances(
     opts = gmds_options(loss, **options) if kind == "gh" else None
     check_dtypes(*shapes)
     prepared = prepare_shapes(shapes, n_samples if kind == "gh" else max(n_samples, 100), normalize)
-    for x in prepared[1:]:
-        check_pair(prepared[0], x)
     keys = [fingerprint(x) for x in prepared]
     i_up, j_up = np.triu_indices(K, 1)
     # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
     first = np.where([keys[i] <= keys[j] for i, j in zip(i_up, j_up)], i_up, j_up)
     second = np.where(first == i_up, j_up, i_up)
     D = np.zeros((K, K))
-    from tqdm.auto import tqdm
-
     bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
     if kind == "cf":
         forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])

@@ -19,7 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .geometry.mesh import Shape
 from .geometry.sampling import farthest_point_sampling, voronoi_areas
 
-__all__ = ["Sampled", "sampled", "pad_sampled", "bucket_size", "check_pair"]
+__all__ = ["Sampled", "sampled", "pad_sampled", "bucket_size"]
 
 
 class Sampled(eqx.Module):
@@ -139,10 +139,3 @@ def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sa
         area=x.area,
         diameter=x.diameter,
     )
-
-
-def check_pair(a: Sampled, b: Sampled) -> None:
-    """Raise ``ValueError`` when a prepared shape has a non-finite geodesic matrix."""
-    for name, x in (("first", a), ("second", b)):
-        if not bool(jnp.all(jnp.isfinite(x.geodesics))):
-            raise ValueError(f"the {name} shape's geodesic matrix has non-finite entries")

@@ -158,6 +158,9 @@ def test_bad_input():
     nan = eqx_set(small, small.geodesics.at[0, 1].set(jnp.nan))
     with pytest.raises(ValueError, match="non-finite"):
         gj.gromov_hausdorff(nan, big, n_samples=10)
+    nan_prepared = eqx_set(gj.sampled(small, 10), gj.sampled(small, 10).geodesics.at[3, 2].set(jnp.inf))
+    with pytest.raises(ValueError, match="non-finite"):
+        gj.gromov_hausdorff(big, nan_prepared, n_samples=10)
     with jax.enable_x64(True):
         big64 = gj.load_shape(datasets.articulated_shape("snake", seed=1).mask, n_vertices=60, dtype=jnp.float64)
     with pytest.raises(ValueError, match="different dtypes"):

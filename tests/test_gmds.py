@@ -54,7 +54,7 @@ def pair():
     return arts, shapes, [gj.sampled(s, 20) for s in shapes]
 
 
-def _stress(A, B, f, DA, weights):
+def _stress(B, f, DA, weights):
     from gmds_jax.solvers.embedding import point_to_point
 
     r = np.asarray(point_to_point(B.geodesics, B.faces, f, f)) - np.asarray(DA)
@@ -71,11 +71,11 @@ def test_sweeps_never_increase_the_stress_and_points_stay_on_the_mesh(pair):
     targets = jnp.concatenate([DA, jnp.zeros((n, 1))], 1)
     weights = jnp.concatenate([jnp.asarray(w, DA.dtype), jnp.zeros((n, 1))], 1)
     run = jax.jit(lambda f: sweep(f, B, B.samples[:1], targets, weights, 1))
-    values = [_stress(A, B, f, DA, w)]
+    values = [_stress(B, f, DA, w)]
     faces_seen = set(np.asarray(f.faces).tolist())
     for _ in range(6):
         f = run(f)
-        values.append(_stress(A, B, f, DA, w))
+        values.append(_stress(B, f, DA, w))
         faces_seen |= set(np.asarray(f.faces).tolist())
         bary = np.asarray(f.bary)
         assert np.all(bary >= 0) and np.allclose(bary.sum(1), 1, atol=1e-5)
@@ -127,7 +127,7 @@ def test_vmap_over_pairs_equals_one_by_one(pair):
 
 
 def test_mesh_points_helpers(pair):
-    _, shapes, (A, _) = pair
+    _, _, (A, _) = pair
     pts = place_at_vertices(A, A.samples)
     np.testing.assert_allclose(points_xy(A, pts), A.vertices[A.samples])
     d = vertex_to_points(A.geodesics, A.faces, A.samples, pts)

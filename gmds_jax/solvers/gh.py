@@ -103,25 +103,32 @@ def _residuals(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
     return r_f, r_g, d_a_g - d_b_f.T, d_a_g, d_b_f
 
 
+def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
+    """Σ μμρ(r) over the three families of terms (eq. 40 with unit weights; symmetric r_f
+    and r_g count each pair once)."""
+
+    def total(r, w):
+        return jnp.sum(w * rho(r, loss, p=p, eps=eps))
+
+    return 0.5 * total(r_f, jnp.outer(mu, mu)) + 0.5 * total(r_g, jnp.outer(nu, nu)) + total(r_m, jnp.outer(mu, nu))
+
+
+def _max_distortion(r_f, r_g, r_m):
+    return jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
+
+
 def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str = "l2", p: float = 2.0, eps: float = 1.0):
     """(dis f, dis g, dis(f, g), stress) of the maps, with interpolated distances (eq. 38, 40)."""
     r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
-    mu, nu = A.measure, B.measure
-    stress = (
-        0.5 * jnp.sum(jnp.outer(mu, mu) * rho(r_f, loss, p=p, eps=eps))
-        + 0.5 * jnp.sum(jnp.outer(nu, nu) * rho(r_g, loss, p=p, eps=eps))
-        + jnp.sum(jnp.outer(mu, nu) * rho(r_m, loss, p=p, eps=eps))
-    )
+    stress = _stress(r_f, r_g, r_m, A.measure, B.measure, loss, p, eps)
     return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
 
 
 def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions):
     """What the solver minimises: the max distortion for L∞, the stress otherwise."""
     if opts.loss == "linf":
-        return jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
-    def s(r, w):
-        return jnp.sum(w * rho(r, opts.loss, p=opts.p, eps=opts.eps))
-    return 0.5 * s(r_f, jnp.outer(mu, mu)) + 0.5 * s(r_g, jnp.outer(nu, nu)) + s(r_m, jnp.outer(mu, nu))
+        return _max_distortion(r_f, r_g, r_m)
+    return _stress(r_f, r_g, r_m, mu, nu, opts.loss, opts.p, opts.eps)
 
 
 def _score(A, B, f, g, opts: GMDSOptions):
@@ -147,7 +154,7 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
         r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
         best = keep_best(best, f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts))
         # One scale for all three families keeps their relative weights (L_p, L∞).
-        scale = jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
+        scale = _max_distortion(r_f, r_g, r_m)
         p = schedule[jnp.minimum(r, len(LINF_SCHEDULE) - 1)] if opts.loss == "linf" else opts.p
 
         def w(res):
@@ -188,8 +195,9 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
     sizes = levels_for(N, opts.init_points)
     n0 = sizes[0]
     n_hyp = opts.hypotheses if opts.reflections else 1
-    f_vertices, _ = best_discrete_maps(A, B, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins, n_maps=max(n_hyp, 2))
-    g_vertices, _ = best_discrete_maps(B, A, n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins, n_maps=max(n_hyp, 2))
+    search = (n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
+    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp)
+    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp)
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)
@@ -197,23 +205,20 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
             f, g = _extend(f, a, b, n), _extend(g, b, a, n)
         return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds)
 
+    # Every initial map goes through the coarse levels (the only level if there is one); the
+    # best continues to full resolution.
+    coarse_sizes = sizes[:-1] or sizes
+
     def coarse(fv, gv):
         f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None
-        for k, n in enumerate(sizes[:-1]):
+        for k, n in enumerate(coarse_sizes):
             f, g, score = level(n, f, g, k == 0)
         return f, g, score
 
-    if len(sizes) == 1:
-        fs, gs, scores = jax.vmap(lambda fv, gv: level(sizes[0], place_at_vertices(B, fv), place_at_vertices(A, gv), True))(
-            f_vertices[:n_hyp], g_vertices[:n_hyp]
-        )
-        k = jnp.argmin(scores)
-        f, g = jax.tree.map(lambda x: x[k], (fs, gs))
-    else:
-        # Both orientations through the coarse levels; only the better one at full resolution.
-        fs, gs, scores = jax.vmap(coarse)(f_vertices[:n_hyp], g_vertices[:n_hyp])
-        k = jnp.argmin(scores)
-        f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    fs, gs, scores = jax.vmap(coarse)(f_vertices, g_vertices)
+    k = jnp.argmin(scores)
+    f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    if len(sizes) > 1:
         f, g, _ = level(sizes[-1], f, g, False)
     dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
     return GHSolution(f, g, dis_f, dis_g, dis_fg, stress)
