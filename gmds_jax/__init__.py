@@ -5,12 +5,13 @@ IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial simila
 """
 
 from . import datasets, metrics
-from .distances import GHResult, canonical_form, canonical_forms_distance, gromov_hausdorff, smooth_distance
+from .distances import GHResult, ParetoResult, canonical_form, canonical_forms_distance, gromov_hausdorff, partial_similarity, smooth_distance
 from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, geodesic_matrix, voronoi_areas, voronoi_cells
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, sampled
 from .solvers.gh import GMDSOptions
+from .solvers.partial import PartialOptions
 
 __version__ = "0.1.0"
 
@@ -34,6 +35,9 @@ __all__ = [
     "canonical_forms_distance",
     "canonical_form",
     "smooth_distance",
+    "PartialOptions",
+    "ParetoResult",
+    "partial_similarity",
     "pairwise_distances",
     "datasets",
     "metrics",

@@ -103,13 +103,14 @@ def _cmd_compare(args) -> int:
     result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
     n_cf = max(100, args.n_samples)  # canonical forms: more samples for the Hausdorff distance
     cf = gj.canonical_forms_distance(_scaled(a, args, n_cf), _scaled(b, args, n_cf), n_samples=n_cf)
+    partial = gj.partial_similarity(A, B, n_samples=args.n_samples, loss=args.loss)
     seconds = time.perf_counter() - t0
     info = {
         "a": os.fspath(args.a),
         "b": os.fspath(args.b),
         "gromov_hausdorff": float(result.distance),
         "canonical_forms": cf,
-        "salukwadze": None,  # partial similarity is not implemented yet
+        "salukwadze": float(partial.salukwadze),
         "dis_f": float(result.dis_f),
         "dis_g": float(result.dis_g),
         "dis_fg": float(result.dis_fg),
@@ -121,7 +122,10 @@ def _cmd_compare(args) -> int:
     if args.json:
         print(json.dumps(info))
     else:
-        print(f"Gromov-Hausdorff d = {info['gromov_hausdorff']:.6g}   canonical forms d = {cf:.6g}   ({info['units']}, {seconds:.1f} s)")
+        print(
+            f"Gromov-Hausdorff d = {info['gromov_hausdorff']:.6g}   canonical forms d = {cf:.6g}   "
+            f"Salukwadze d_S = {info['salukwadze']:.4g}   ({info['units']}, {seconds:.1f} s)"
+        )
     if args.plot:
         _correspondence_figure(a, b, _unscaled_result(result, args, a, b), args.plot, info["gromov_hausdorff"])
     return 0
@@ -152,6 +156,49 @@ def _cmd_correspond(args) -> int:
     return 0
 
 
+def _cmd_partial(args) -> int:
+    import gmds_jax as gj
+
+    t0 = time.perf_counter()
+    a, b = _load(args.a, args), _load(args.b, args)
+    from gmds_jax.distances import DEFAULT_LAMBDAS
+
+    result = gj.partial_similarity(
+        _scaled(a, args), _scaled(b, args), lambdas=args.lambdas or DEFAULT_LAMBDAS, n_samples=args.n_samples, delta=args.delta,
+        crispness=args.crispness, loss=args.loss,
+    )  # fmt: skip
+    seconds = time.perf_counter() - t0
+    k = int(result.index)
+    info = {
+        "a": os.fspath(args.a),
+        "b": os.fspath(args.b),
+        "salukwadze": float(result.salukwadze),
+        "lambdas": [round(float(x), 6) for x in result.lambdas],  # float32 in the result
+        "epsilons": [float(x) for x in result.epsilons],
+        "partialities": [float(x) for x in result.partialities],
+        "salukwadze_lambda": float(result.partialities[k]),
+        "gromov_hausdorff_upper_bound": float(result.epsilons[0]) if float(result.lambdas[0]) == 0.0 else None,
+        "part_samples": [int(result.part_a.sum()), int(result.part_b.sum())],
+        "units": "unit-area shapes" if args.normalize == "area" else "pixels",
+        "seconds": seconds,
+    }
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"Salukwadze d_S = {info['salukwadze']:.4g} at λ = {info['salukwadze_lambda']:.3f}   ({info['units']}, {seconds:.1f} s)")
+        print("  λ      ε(λ)")
+        for lam, eps in zip(info["lambdas"], info["epsilons"]):
+            print(f"  {lam:5.3f}  {eps:.4g}")
+    if args.plot:
+        from gmds_jax.plot import plot_partial, save_figure
+
+        fig = plot_partial(a, b, _unscaled_result(result, args, a, b))
+        fig.suptitle(f"partial similarity: {os.path.basename(args.a)} vs {os.path.basename(args.b)}, d_S = {info['salukwadze']:.3g}")
+        save_figure(fig, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    return 0
+
+
 def _save_matrix(D, names, out):
     import numpy as np
 
@@ -172,8 +219,6 @@ def _cmd_matrix(args) -> int:
 
     import gmds_jax as gj
 
-    if args.kind == "partial":
-        raise ValueError("--kind partial is not implemented yet (partial similarity); use gh or cf")
     paths = gj.datasets.image_paths(args.folder)
     t0 = time.perf_counter()
     shapes = [_load(p, args) for p in tqdm(paths, desc="loading shapes", unit="shape")]
@@ -200,7 +245,7 @@ def _cmd_demo(args) -> int:
 
     import gmds_jax as gj
     from gmds_jax._files import atomic_path
-    from gmds_jax.plot import _pyplot, plot_shape, plot_shape_space, save_figure
+    from gmds_jax.plot import _pyplot, plot_partial, plot_shape, plot_shape_space, save_figure
 
     os.makedirs(args.out, exist_ok=True)
     plt = _pyplot()
@@ -245,6 +290,13 @@ def _cmd_demo(args) -> int:
     a, b = posed[0], posed[1]
     result = gj.gromov_hausdorff(a, b, n_samples=args.n_samples)
     _correspondence_figure(a, b, result, os.path.join(args.out, "correspondence.png"), float(result.distance))
+    # Partial similarity (Fig. 12, 14): a shape against itself with an extra bar attached.
+    mask = gj.datasets.articulated_shape("quadruped", seed=10).mask
+    plain, barred = (gj.load_shape(m, n_vertices=args.n_vertices) for m in (mask, gj.datasets.with_bar(mask)[0]))
+    partial = gj.partial_similarity(plain, barred, n_samples=args.n_samples)
+    fig = plot_partial(plain, barred, partial)
+    fig.suptitle(f"partial similarity: quadruped vs quadruped + bar, d_S = {float(partial.salukwadze):.3f}")
+    save_figure(fig, os.path.join(args.out, "partial.png"))
     nn = gj.metrics.nearest_neighbor_accuracy(D, labels)
     with atomic_path(os.path.join(args.out, "report.json")) as tmp:
         with open(tmp, "w") as fh:
@@ -253,6 +305,12 @@ def _cmd_demo(args) -> int:
                     "shapes": rows,
                     "matrix": {"names": names, "gromov_hausdorff_unit_area": D.tolist(), "nearest_neighbor_accuracy": nn, "seconds": matrix_seconds},
                     "correspondence": {"a": names[0], "b": names[1], "gromov_hausdorff_pixels": float(result.distance)},
+                    "partial": {
+                        "pair": "quadruped vs quadruped with an extra bar",
+                        "salukwadze": float(partial.salukwadze),
+                        "lambdas": [float(x) for x in partial.lambdas],
+                        "epsilons_pixels": [float(x) for x in partial.epsilons],
+                    },
                 },
                 fh,
                 indent=2,
@@ -266,12 +324,14 @@ def _cmd_demo(args) -> int:
     print("          " + " ".join(f"{n[:8]:>8}" for n in names))
     for n, row in zip(names, D):
         print(f"{n[:9]:>9} " + " ".join(f"{x:8.3f}" for x in row))
-    print(f"wrote {args.out}/: shapes.png, shape_space.png, correspondence.png, distances.npy, distances.names.txt, report.json")
+    eps = ", ".join(f"{e:.1f}" for e in np.asarray(partial.epsilons))
+    print(f"partial similarity, quadruped vs quadruped + bar: frontier ε(λ = 0, 0.05, ...) = {eps} px, Salukwadze d_S = {float(partial.salukwadze):.3f}")
+    print(f"wrote {args.out}/: shapes.png, shape_space.png, correspondence.png, partial.png, distances.npy, distances.names.txt, report.json")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gmds-jax", description="Non-rigid 2-D shape analysis (GMDS, Gromov-Hausdorff) in JAX.")
+    parser = argparse.ArgumentParser(prog="gmds-jax", description="Non-rigid 2-D shape analysis (GMDS, Gromov-Hausdorff, partial similarity) in JAX.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("shape", help="mesh a silhouette, report it and optionally plot mesh, samples and a geodesic field")
@@ -294,10 +354,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the samples and their images as JSON")
     p.set_defaults(func=_cmd_correspond)
 
+    p = sub.add_parser("partial", help="partial similarity: Pareto frontier, Salukwadze distance, parts and partial correspondence")
+    _add_pair_arguments(p)
+    p.add_argument("--plot", metavar="OUT.png", help="write the frontier and the parts with the partial correspondence")
+    p.add_argument("--json", action="store_true", help="print one JSON object (salukwadze, lambdas, epsilons, ...)")
+    p.add_argument("--lambdas", type=float, nargs="+", default=None, help="partiality bounds, fractions of the total area (default 0, 0.05, ..., 0.4)")
+    p.add_argument("--delta", type=float, default=0.5, help="membership threshold of the crisp parts (default 0.5)")
+    p.add_argument("--crispness", type=float, default=1.0, help="D / max diameter of the out-of-part terms (>= 1, default 1; larger: crisper parts)")
+    p.set_defaults(func=_cmd_partial)
+
     p = sub.add_parser("matrix", help="distance matrix of all images in a folder (rows in sorted file-name order)")
     p.add_argument("folder", help="folder of images")
     p.add_argument("--out", required=True, metavar="D.npy", help="matrix file; names go to D.names.txt beside it")
-    p.add_argument("--kind", choices=("gh", "cf", "partial"), default="gh", help="gh (default), cf (canonical forms)")
+    p.add_argument(
+        "--kind", choices=("gh", "cf", "partial"), default="gh",
+        help="gh (default, Gromov-Hausdorff), cf (canonical forms), partial (Salukwadze distance; slow: a frontier per pair)",
+    )  # fmt: skip
     p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
     p.add_argument("--batch-size", type=int, default=16, help="pairs per vmapped chunk (default 16)")
     _add_mesh_options(p)

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-__all__ = ["CLASSES", "ArticulatedShape", "articulated_shape", "make_dataset", "correspondence", "image_paths"]
+__all__ = ["CLASSES", "ArticulatedShape", "articulated_shape", "make_dataset", "correspondence", "with_bar", "composite", "image_paths"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,6 +227,53 @@ def correspondence(a: ArticulatedShape, b: ArticulatedShape, points_a: np.ndarra
     part = a.labels[ri[r, c], ci[r, c]]
     local = np.einsum("nij,nj->ni", np.linalg.inv(a.transforms[part]), np.c_[pts, np.ones(len(pts))])
     return np.einsum("nij,nj->ni", b.transforms[part], local)[:, :2]
+
+
+def with_bar(mask: np.ndarray, length_fraction: float = 0.7, width: int = 7) -> tuple[np.ndarray, int]:
+    """The silhouette with an extra part: a straight bar ``width`` pixels wide and
+    ``length_fraction`` × the mask's height long, attached upwards at its highest pixel (the
+    image is padded on top).  Returns the new mask and the row above which the bar lies (the
+    shape's own pixels are all below it), for partial-similarity experiments (§4)."""
+    mask = np.asarray(mask, bool)
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        raise ValueError("empty mask")
+    col, top = xs[np.argmin(ys)], ys.min()
+    length = max(int(length_fraction * (ys.max() - ys.min())), 1)
+    pad = length + 5
+    out = np.pad(mask, ((pad, 0), (width, width)))
+    col = col + width
+    out[top + pad - length : top + pad + 3, col - width // 2 : col + width // 2 + 1] = True
+    return out, int(top + pad - 1)
+
+
+def composite(mask_a: np.ndarray, mask_b: np.ndarray, gap: int = 12, width: int = 7) -> np.ndarray:
+    """One silhouette made of two: ``mask_b`` placed right of ``mask_a`` and joined to it by a
+    straight ``width``-pixel bridge between a's rightmost and b's leftmost pixel (the paper's
+    centaur, Fig. 5, in spirit: partially similar to each component)."""
+    from scipy import ndimage
+
+    def crop(m):
+        ys, xs = np.nonzero(m)
+        if len(ys) == 0:
+            raise ValueError("empty mask")
+        return np.asarray(m, bool)[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+
+    a, b = crop(mask_a), crop(mask_b)
+    margin = width + 2
+    H = max(a.shape[0], b.shape[0]) + 2 * margin
+    out = np.zeros((H, a.shape[1] + b.shape[1] + gap + 2 * margin), bool)
+    ra, rb, cb = (H - a.shape[0]) // 2, (H - b.shape[0]) // 2, margin + a.shape[1] + gap
+    out[ra : ra + a.shape[0], margin : margin + a.shape[1]] = a
+    out[rb : rb + b.shape[0], cb : cb + b.shape[1]] = b
+    ya, xa = np.nonzero(out[:, : cb - gap])
+    yb, xb = np.nonzero(out[:, cb:])
+    p, q = np.array([ya[xa.argmax()], xa.max()]), np.array([yb[xb.argmin()], xb.min() + cb])
+    line = np.zeros_like(out)
+    for t in np.linspace(0.0, 1.0, 4 * int(np.abs(q - p).sum()) + 2):
+        r, c = np.rint(p + t * (q - p)).astype(int)
+        line[r, c] = True
+    return out | ndimage.binary_dilation(line, iterations=max(width // 2, 1))
 
 
 def image_paths(folder: str | os.PathLike) -> list[str]:

@@ -24,8 +24,15 @@ from .problems import Sampled, bucket_size, pad_sampled, sampled
 from .solvers.embedding import points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
+from .solvers.partial import PartialOptions, solve_partial_both
 
-__all__ = ["GHResult", "gromov_hausdorff", "canonical_forms_distance", "canonical_form", "smooth_distance", "gmds_options"]
+__all__ = [
+    "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
+    "canonical_form", "smooth_distance", "gmds_options", "partial_options", "DEFAULT_LAMBDAS",
+]  # fmt: skip
+
+#: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
+DEFAULT_LAMBDAS = tuple(np.round(np.linspace(0.0, 0.4, 9), 3))
 
 VERTEX_BUCKET = 256
 FACE_BUCKET = 512
@@ -117,10 +124,12 @@ def _bucketed(x: Sampled) -> Sampled:
 
 
 def fingerprint(x: Sampled) -> str:
-    """A deterministic key of a prepared shape; pairs are solved in key order so that
-    d(a, b) == d(b, a) exactly."""
+    """A deterministic key of a prepared shape, the same padded or not; pairs are solved in
+    key order so that d(a, b) == d(b, a) exactly."""
     h = hashlib.sha1()
-    for arr in (x.vertices, x.faces, x.samples):
+    faces = np.asarray(x.faces)
+    real = faces[:, 0] != faces[:, 1]  # padding faces are (0, 0, 0): the key ignores padding
+    for arr in (np.asarray(x.vertices)[np.asarray(x.valid)], faces[real], x.samples):
         h.update(np.asarray(arr).tobytes())
     return h.hexdigest()
 
@@ -192,3 +201,141 @@ def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None
     opts = gmds_options(loss, p=p, **options)
     sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
     return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
+
+
+class ParetoResult(eqx.Module):
+    """Result of ``partial_similarity``: the fuzzy Pareto frontier (§4.1, §4.3, §6.7).
+
+    Attributes:
+      lambdas: (L,) partiality bounds, increasing (fractions of μ(a) + μ(b), in [0, 1]).
+      epsilons: (L,) the frontier ε(λ): ½·max of the fuzzy distortion terms (eq. 19/43) at
+        the best maps and memberships found with partiality ≤ λ; non-increasing.  ε(0) is a
+        Gromov-Hausdorff estimate (memberships all 1) whose maps the alternations refine
+        further, so usually at or below ``gromov_hausdorff``'s value.  Shape units.
+      partialities: (L,) the partiality the memberships actually use (≤ lambdas).
+      salukwadze: () d_S (eq. 14): min over the frontier of ε/max{diam a, diam b} + partiality.
+      index: () the frontier point attaining ``salukwadze``; the fields below are at it.
+      membership_a: (N,) memberships of a's samples (``points_a``); membership_b: (M,) of b's.
+      memberships_a, memberships_b: (L, N), (L, M) the memberships at every frontier point.
+      points_a, f_points, points_b, g_points, samples_*, f_/g_triangles, f_/g_barycentric:
+        the samples and the maps f: a → b, g: b → a at that point, as in ``GHResult``.
+      delta: threshold of the crisp parts (eq. 24).
+    """
+
+    lambdas: Float[Array, " L"]
+    epsilons: Float[Array, " L"]
+    partialities: Float[Array, " L"]
+    salukwadze: Float[Array, ""]
+    index: Int[Array, ""]
+    membership_a: Float[Array, " N"]
+    membership_b: Float[Array, " M"]
+    memberships_a: Float[Array, "L N"]
+    memberships_b: Float[Array, "L M"]
+    points_a: Float[Array, "N 2"]
+    f_points: Float[Array, "N 2"]
+    points_b: Float[Array, "M 2"]
+    g_points: Float[Array, "M 2"]
+    samples_a: Int[Array, " N"]
+    samples_b: Int[Array, " M"]
+    f_triangles: Int[Array, " N"]
+    f_barycentric: Float[Array, "N 3"]
+    g_triangles: Int[Array, " M"]
+    g_barycentric: Float[Array, "M 3"]
+    delta: float = eqx.field(static=True, default=0.5)
+
+    @property
+    def part_a(self):
+        """(N,) bool: a's samples in the crisp part {m ≥ δ} (eq. 24)."""
+        return self.membership_a >= self.delta
+
+    @property
+    def part_b(self):
+        """(M,) bool: b's samples in the crisp part."""
+        return self.membership_b >= self.delta
+
+    def partial_correspondence(self):
+        """The δ-partial correspondence (eq. 23-24): (a's part samples (K, 2), their images on
+        b (K, 2), b's part samples (J, 2), their images on a (J, 2)), as numpy arrays."""
+        pa, pb = np.asarray(self.part_a), np.asarray(self.part_b)
+        return (np.asarray(self.points_a)[pa], np.asarray(self.f_points)[pa], np.asarray(self.points_b)[pb], np.asarray(self.g_points)[pb])
+
+    def swapped(self) -> ParetoResult:
+        """The same result seen from (b, a)."""
+        return ParetoResult(
+            self.lambdas, self.epsilons, self.partialities, self.salukwadze, self.index,
+            self.membership_b, self.membership_a, self.memberships_b, self.memberships_a,
+            self.points_b, self.g_points, self.points_a, self.f_points, self.samples_b, self.samples_a,
+            self.g_triangles, self.g_barycentric, self.f_triangles, self.f_barycentric, self.delta,
+        )  # fmt: skip
+
+
+def partial_options(**kwargs) -> PartialOptions:
+    """Validated ``PartialOptions``."""
+    opts = PartialOptions(**kwargs)
+    if opts.alternations < 1 or opts.membership_steps < 1:
+        raise ValueError("alternations and membership_steps must be >= 1")
+    if not opts.crispness >= 1.0:
+        raise ValueError(f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {opts.crispness}")
+    if not (opts.membership_p >= 1.0 and opts.membership_step > 0):
+        raise ValueError("membership_p must be >= 1 and membership_step > 0")
+    return opts
+
+
+def check_lambdas(lambdas) -> np.ndarray:
+    """Sorted float array of partiality bounds in [0, 1]; ``ValueError`` otherwise."""
+    lam = np.asarray(lambdas, dtype=np.float64)
+    if lam.ndim != 1 or lam.size == 0:
+        raise ValueError(f"lambdas must be a non-empty 1-D sequence, got shape {lam.shape}")
+    if not np.all(np.isfinite(lam)) or lam.min() < 0 or lam.max() > 1:
+        raise ValueError("lambdas are fractions of the total area: finite values in [0, 1]")
+    return np.unique(lam)
+
+
+@functools.partial(jax.jit, static_argnames=("opts", "popts"))
+def _solve_partial_result(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions):
+    sol = solve_partial_both(A, B, lambdas, opts, popts)
+    score = sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities  # eq. 14
+    k = jnp.argmin(score)
+    return ParetoResult(
+        lambdas, sol.epsilons, sol.partialities, score[k], k, sol.m_a[k], sol.m_b[k], sol.m_a, sol.m_b,
+        A.vertices[A.samples], points_xy(B, jax.tree.map(lambda x: x[k], sol.f)),
+        B.vertices[B.samples], points_xy(A, jax.tree.map(lambda x: x[k], sol.g)),
+        A.samples, B.samples, sol.f.faces[k], sol.f.bary[k], sol.g.faces[k], sol.g.bary[k],
+    )  # fmt: skip
+
+
+def partial_similarity(
+    a, b, *, lambdas=DEFAULT_LAMBDAS, n_samples: int = 50, delta: float = 0.5, loss: str = "linf",
+    alternations: int = 4, crispness: float = 1.0, **options,
+) -> ParetoResult:  # fmt: skip
+    """Fuzzy partial similarity (§4.3, §6.7, Algorithm 3): the Pareto frontier ε(λ) of the
+    fuzzy Gromov-Hausdorff distortion against partiality, and the Salukwadze distance (eq. 14,
+    α = 1/max diameter, β = 1/total area).
+
+    Args:
+      a, b: ``Shape``s (or ``Sampled``), same dtype.
+      lambdas: partiality bounds, fractions of μ(a) + μ(b) in [0, 1] (sorted; one compile for
+        the whole sweep whatever the values, for a given count).
+      n_samples: samples per shape.  delta: crisp-part threshold (eq. 24).
+      alternations, crispness: ``PartialOptions`` (maps/membership alternations per λ; D as a
+        multiple of the larger diameter, ≥ 1, larger gives crisper parts).
+      loss, **options: the GMDS options of ``gromov_hausdorff`` for the map steps.
+
+    Returns a ``ParetoResult``; the memberships and maps are reported at the frontier point
+    attaining the Salukwadze distance.  Symmetric: ``partial_similarity(b, a)`` gives the same
+    frontier (pairs are solved in a canonical order).
+    """
+    if not 0.0 < delta <= 1.0:
+        raise ValueError(f"delta must be in (0, 1], got {delta}")
+    lam = check_lambdas(lambdas)
+    popts = partial_options(alternations=alternations, crispness=crispness)
+    opts = gmds_options(loss, **options)
+    check_dtypes(a, b)
+    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    dtype = A.geodesics.dtype
+    swap = fingerprint(A) > fingerprint(B)
+    if swap:
+        A, B = B, A
+    result = _solve_partial_result(_bucketed(A), _bucketed(B), jnp.asarray(lam, dtype), opts, popts)
+    result = dataclasses.replace(result, delta=float(delta))
+    return result.swapped() if swap else result

@@ -15,15 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from .distances import _bucketed, _prepare, canonical_form, check_dtypes, fingerprint, gmds_options
+from .distances import DEFAULT_LAMBDAS, _bucketed, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
 from .problems import Sampled, pad_sampled
 from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
+from .solvers.partial import PartialOptions, solve_partial_both
 
 __all__ = ["pairwise_distances", "prepare_shapes", "NORMALIZATIONS"]
 
 NORMALIZATIONS = ("area", "none")
-KINDS = ("gh", "cf")
+KINDS = ("gh", "cf", "partial")
 
 
 def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list[Sampled]:
@@ -48,6 +49,17 @@ def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions):
         A = jax.tree.map(lambda x: x[i], stack_a)
         B = jax.tree.map(lambda x: x[j], stack_b)
         return solve_gh(A, B, opts).distance
+
+    return jax.vmap(one)(ia, ib)
+
+
+@functools.partial(jax.jit, static_argnames=("opts", "popts"))
+def _partial_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, lambdas, opts: GMDSOptions, popts: PartialOptions):
+    def one(i, j):
+        A = jax.tree.map(lambda x: x[i], stack_a)
+        B = jax.tree.map(lambda x: x[j], stack_b)
+        sol = solve_partial_both(A, B, lambdas, opts, popts)
+        return jnp.min(sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities)  # eq. 14
 
     return jax.vmap(one)(ia, ib)
 
@@ -113,13 +125,14 @@ def pairwise_distances(
 
     Args:
       shapes: ``Shape``s (or ``Sampled``), any sizes.
-      kind: "gh" (Gromov-Hausdorff by GMDS) or "cf" (canonical forms); "partial" is not
-        available yet.
+      kind: "gh" (Gromov-Hausdorff by GMDS), "cf" (canonical forms) or "partial" (the
+        Salukwadze distance of ``partial_similarity``, dimensionless; not a metric).
       normalize: "area" (default) rescales every shape to unit area first, so that shapes from
         images of different resolutions compare; "none" keeps the input units.
       batch_size: pairs per vmapped chunk (memory grows with it: two V×V matrices per pair).
       progress: show a tqdm progress bar.
-      loss, **options: as in ``gromov_hausdorff``.
+      loss, **options: as in ``gromov_hausdorff``; for "partial" also ``lambdas``,
+        ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -129,9 +142,13 @@ def pairwise_distances(
         raise ValueError(f"need at least two shapes, got {K}")
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
-    opts = gmds_options(loss, **options) if kind == "gh" else None
+    lambdas, popts = None, None
+    if kind == "partial":
+        lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
+        popts = partial_options(**{k: options.pop(k) for k in ("alternations", "crispness") if k in options})
+    opts = gmds_options(loss, **options) if kind != "cf" else None
     check_dtypes(*shapes)
-    prepared = prepare_shapes(shapes, n_samples if kind == "gh" else max(n_samples, 100), normalize)
+    prepared = prepare_shapes(shapes, n_samples if kind != "cf" else max(n_samples, 100), normalize)
     keys = [fingerprint(x) for x in prepared]
     i_up, j_up = np.triu_indices(K, 1)
     # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
@@ -154,7 +171,11 @@ def pairwise_distances(
             sel = (group[first] == ga) & (group[second] == gb)
             src_a, src_b = first[sel], second[sel]
             for k, n, a, b in _chunks(position[src_a], position[src_b], batch_size):
-                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(_gh_chunk(stacks[ga], stacks[gb], a, b, opts))[:n]
+                if kind == "gh":
+                    d = _gh_chunk(stacks[ga], stacks[gb], a, b, opts)
+                else:
+                    d = _partial_chunk(stacks[ga], stacks[gb], a, b, jnp.asarray(lambdas, prepared[0].geodesics.dtype), opts, popts)
+                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(d)[:n]
                 bar.update(n)
     bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)

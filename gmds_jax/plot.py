@@ -8,7 +8,7 @@ import numpy as np
 
 from ._files import atomic_path
 
-__all__ = ["plot_shape", "plot_correspondence", "plot_shape_space", "save_figure"]
+__all__ = ["plot_shape", "plot_correspondence", "plot_partial", "plot_frontier", "plot_shape_space", "save_figure"]
 
 
 def _pyplot():
@@ -56,15 +56,19 @@ def _cell_colors(n: int):
     return cmap((order + 0.5) / n)[:, :3]
 
 
-def _draw_cells(ax, vertices, faces, labels, colors, points, title):
+def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None):
+    """Faces coloured by the cell label of their first vertex; cells not ``shown`` (and their
+    points) in light grey."""
     v = np.asarray(vertices)
     f = np.asarray(faces)
     face_label = np.asarray(labels)[f[:, 0]]
     from matplotlib.collections import PolyCollection
 
-    ax.add_collection(PolyCollection(v[f], facecolors=colors[face_label], edgecolors="none"))
-    p = np.asarray(points)
-    ax.scatter(p[:, 0], p[:, 1], s=14, c=colors, edgecolors="k", linewidths=0.6, zorder=3)
+    shown = np.ones(len(colors), bool) if shown is None else np.asarray(shown)
+    face_colors = np.where(shown[face_label][:, None], colors[face_label], 0.88)
+    ax.add_collection(PolyCollection(v[f], facecolors=face_colors, edgecolors="none"))
+    p = np.asarray(points)[shown]
+    ax.scatter(p[:, 0], p[:, 1], s=14, c=colors[shown], edgecolors="k", linewidths=0.6, zorder=3)
     ax.set_xlim(v[:, 0].min() - 2, v[:, 0].max() + 2)
     ax.set_ylim(v[:, 1].max() + 2, v[:, 1].min() - 2)  # image convention: y down
     ax.set_aspect("equal")
@@ -92,6 +96,64 @@ def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", 
     _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
     _draw_cells(axes[1], b.vertices, b.faces, cells_b, colors, result.f_points, titles[1])
     return axes
+
+
+def plot_frontier(results, labels=None, *, ax=None, title="Pareto frontiers ε(λ)"):
+    """Frontiers ε(λ) of one or more ``ParetoResult``s (the paper's Fig. 12), each with its
+    Salukwadze point marked.  Returns the axes."""
+    plt = _pyplot()
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4.5))
+    results = results if isinstance(results, (list, tuple)) else [results]
+    labels = labels or [None] * len(results)
+    for r, lab in zip(results, labels):
+        lam, eps = np.asarray(r.lambdas), np.asarray(r.epsilons)
+        k = int(r.index)
+        line = ax.plot(lam, eps, marker="o", ms=4, label=f"{lab + ': ' if lab else ''}d_S = {float(r.salukwadze):.3f}")[0]
+        ax.plot(np.asarray(r.partialities)[k], eps[k], marker="*", ms=14, color=line.get_color(), mec="k")
+    ax.set_xlabel("partiality λ (fraction of the total area)")
+    ax.set_ylabel("fuzzy distortion ε")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, title="★ Salukwadze point", title_fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_partial(a, b, result, *, fig=None):
+    """Partial similarity at a glance: the frontier (Fig. 12) and the crisp parts with the
+    partial correspondence on both shapes (Fig. 14): a's part cells and the cells of their
+    images f on b in matching colours, b's samples outside its part in grey.  ``a``, ``b``
+    are ``Shape``s in the units ``result`` (a ``ParetoResult``) was computed in.  Returns the figure."""
+    import jax.numpy as jnp
+
+    from .geometry.sampling import voronoi_cells
+    from .solvers.embedding import MeshPoints, field
+
+    plt = _pyplot()
+    if fig is None:
+        fig = plt.figure(figsize=(16, 5))
+    axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.1, 1, 1]})
+    plot_frontier(result, ax=axes[0])
+    n = result.samples_a.shape[0]
+    colors = _cell_colors(n)
+    part_a, part_b = np.asarray(result.part_a), np.asarray(result.part_b)
+    cells_a = voronoi_cells(a.geodesics, result.samples_a)
+    # On b: each vertex takes the colour of the nearest image f(s_i) of a part sample of a,
+    # where b's own nearest sample is in b's part (grey elsewhere).
+    images = field(b, MeshPoints(result.f_triangles, result.f_barycentric))
+    images = jnp.where(jnp.asarray(part_a)[None, :], images, jnp.inf)
+    cells_b = np.asarray(jnp.argmin(images, axis=1))
+    b_in_part = part_b[np.asarray(voronoi_cells(b.geodesics, result.samples_b))]
+    k = int(result.index)
+    lam = float(np.asarray(result.partialities)[k])
+    _draw_cells(axes[1], a.vertices, a.faces, cells_a, colors, result.points_a, f"a: crisp part (m ≥ {result.delta:g}), {part_a.sum()}/{n} samples", part_a)
+    # b's faces outside its part are drawn grey through an extra "hidden" label.
+    labels_b = np.where(b_in_part, cells_b, n)
+    colors_b = np.vstack([colors, [[0.88, 0.88, 0.88]]])
+    shown_b = np.append(part_a, False)
+    _draw_cells(axes[2], b.vertices, b.faces, labels_b, colors_b, np.vstack([result.f_points, [[np.nan, np.nan]]]), f"b: part ({part_b.sum()}/{part_b.size}) and images f, λ = {lam:.2f}", shown_b)
+    return fig
 
 
 def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space (2-D MDS of the distances)"):

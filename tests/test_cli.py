@@ -12,7 +12,7 @@ from gmds_jax import datasets
 from gmds_jax.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"], ["partial", "--help"]])
 def test_help(args):
     out = subprocess.run([sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True)
     assert "usage: gmds-jax" in out.stdout
@@ -64,6 +64,8 @@ def test_demo_writes_report(tmp_path):
         assert r["voronoi_area_sum"] == pytest.approx(r["mesh_area"], rel=1e-4)
         assert r["mesh_area"] == pytest.approx(r["mask_pixels"], rel=0.02)
     assert (tmp_path / "shapes.png").stat().st_size > 10_000
+    eps = report["partial"]["epsilons_pixels"]
+    assert eps[0] > eps[-1] and (tmp_path / "partial.png").stat().st_size > 10_000
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +83,20 @@ def test_compare_json_has_the_contract_keys(image_folder, capsys):
     info = json.loads(capsys.readouterr().out)
     assert {"gromov_hausdorff", "canonical_forms", "salukwadze", "seconds"} <= set(info)
     assert info["gromov_hausdorff"] > 0 and info["canonical_forms"] > 0 and info["units"] == "unit-area shapes"
+    assert 0 < info["salukwadze"] <= 1
+
+
+def test_partial_command_writes_frontier_figure(image_folder, tmp_path, capsys):
+    a, b = image_folder / "a_quad0.png", image_folder / "b_quad1.png"
+    fig = tmp_path / "partial.png"
+    assert main(["partial", str(a), str(b), "--json", "--plot", str(fig), "--n-vertices", "450", "--lambdas", "0", "0.1", "0.2"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["lambdas"] == [0.0, 0.1, 0.2] and len(info["epsilons"]) == 3
+    assert info["epsilons"][0] >= info["epsilons"][1] >= info["epsilons"][2] > 0
+    assert 0 < info["salukwadze"] < 1
+    assert fig.stat().st_size > 10_000
+    assert main(["partial", str(a), str(b), "--lambdas", "2"]) == 2
+    assert "lambdas" in capsys.readouterr().err
 
 
 def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
@@ -95,6 +111,10 @@ def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
     fig = tmp_path / "corr.png"
     assert main(["correspond", str(image_folder / "a_quad0.png"), str(image_folder / "b_quad1.png"), "--plot", str(fig), "--n-vertices", "450"]) == 0
     assert fig.stat().st_size > 10_000
-    assert main(["matrix", str(image_folder), "--out", str(tmp_path / "P.npy"), "--kind", "partial"]) == 2
-    assert "not implemented" in capsys.readouterr().err
-    assert not (tmp_path / "P.npy").exists()
+    # Partial: the Salukwadze matrix (same two shapes nearly isometric, the antler far).
+    part = tmp_path / "P.npy"
+    assert main(["matrix", str(image_folder), "--out", str(part), "--kind", "partial", "--n-vertices", "450"]) == 0
+    P = np.load(part)
+    assert P.shape == (3, 3) and np.array_equal(P, P.T) and np.all(np.diag(P) == 0) and P[0, 1] < P[0, 2]
+    assert main(["matrix", str(image_folder), "--out", str(tmp_path / "bad.npy"), "--kind", "partial", "--n-samples", "0"]) == 2
+    assert not (tmp_path / "bad.npy").exists()

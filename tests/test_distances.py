@@ -166,7 +166,7 @@ def test_bad_input():
     with pytest.raises(ValueError, match="different dtypes"):
         gj.gromov_hausdorff(small, big64, n_samples=10)
     with pytest.raises(ValueError, match="kind must be"):
-        gj.pairwise_distances([small, big], kind="partial")
+        gj.pairwise_distances([small, big], kind="frontier")
     with pytest.raises(ValueError, match="at least two"):
         gj.pairwise_distances([small])
     with pytest.raises(ValueError, match="dim=2"):

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import gmds_jax as gj
+from gmds_jax.distances import fingerprint
 from gmds_jax.losses import irls_weights, rho
 from gmds_jax.problems import pad_sampled
 from gmds_jax.solvers import gh
@@ -108,6 +109,7 @@ def test_padding_does_not_change_the_solution(pair):
     Ap = pad_sampled(A, A.vertices.shape[0] + 37, A.faces.shape[0] + 50, A.fan.shape[1] + 3)
     Bp = pad_sampled(B, B.vertices.shape[0] + 11, B.faces.shape[0] + 70, B.fan.shape[1] + 1)
     padded = solve(Ap, Bp, opts)
+    assert fingerprint(Ap) == fingerprint(A) and fingerprint(Bp) == fingerprint(B)  # same pair order
     assert float(padded.distance) == pytest.approx(float(base.distance), rel=1e-5)
     np.testing.assert_array_equal(np.asarray(padded.f.faces), np.asarray(base.f.faces))
     np.testing.assert_allclose(points_xy(Bp, padded.f), points_xy(B, base.f), atol=1e-4)

@@ -94,12 +94,13 @@ def simplex_qp(H, h):
     return cands[k], costs[k]
 
 
-def _coefficients(X: Sampled, vids, pts: MeshPoints, other_vertices):
-    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n) followed
-    by the fixed vertices ``other_vertices`` (m): the linear coefficients of the terms."""
+def _coefficients(X: Sampled, vids, pts: MeshPoints, other_vertices, vertex_field):
+    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n), then to
+    the fixed vertices ``other_vertices`` (m), then the values ``vertex_field`` (V, E) at
+    ``vids``: the linear coefficients of the terms (a term's value at a point is bᵀC)."""
     to_pts = vertex_to_points(X.geodesics, X.faces, vids, pts)
     to_fixed = X.geodesics[vids[:, None], other_vertices[None, :]]
-    return jnp.concatenate([to_pts, to_fixed], axis=1)
+    return jnp.concatenate([to_pts, to_fixed, vertex_field[vids]], axis=1)
 
 
 def field(X, pts: MeshPoints):
@@ -108,12 +109,12 @@ def field(X, pts: MeshPoints):
     return jnp.einsum("nc,ncv->vn", pts.bary, X.geodesics[X.faces[pts.faces]])
 
 
-def _block_step(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights) -> MeshPoints:
+def _block_step(i, pts: MeshPoints, X: Sampled, fixed_vertices, vertex_field, targets, weights) -> MeshPoints:
     """Point i's exact QP in its face (eq. 32-33), the others fixed.  Point i's quadratic has
     the coefficients C (3, R): distances from the face's vertices to the other points and the
     fixed vertices."""
     verts = X.faces[pts.faces[i]]
-    C = _coefficients(X, verts, pts, fixed_vertices)
+    C = _coefficients(X, verts, pts, fixed_vertices, vertex_field)
     e, w = targets[i], weights[i]
     H = (C * w) @ C.T
     h = C @ (w * e)
@@ -123,7 +124,7 @@ def _block_step(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights
     return MeshPoints(pts.faces, pts.bary.at[i].set(b))
 
 
-def _hop(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights):
+def _hop(i, pts: MeshPoints, X: Sampled, rows, targets, weights):
     """Face change of point i (Algorithm 2, steps 8-17) without moving it: (face, bary).
 
     On an edge (one zero weight k): the face across the edge opposite vertex k, probed through
@@ -132,7 +133,8 @@ def _hop(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights):
     boundary (no face there).  A hop is taken only into a face the stress decreases into: the
     directional derivative from the point towards a vertex of that face is negative (the
     descent test of step 13).  Hops leave every point where it is, so all points can hop at
-    once, each tested against the others' current positions.
+    once, each tested against the others' current positions.  ``rows(vids)`` (K, R) are the
+    coefficients of vertices ``vids`` (as ``_coefficients`` gives them).
     """
     t = pts.faces[i]
     b = pts.bary[i]
@@ -153,13 +155,15 @@ def _hop(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights):
     edge_t = jnp.concatenate([across[None].astype(jnp.int32), pad])
     cand_u = jnp.where(n_zero == 2, jnp.where(fan >= 0, fan_u, -1), jnp.where(n_zero == 1, edge_u, -1))
     cand_t = jnp.where(n_zero == 2, fan, jnp.where(n_zero == 1, edge_t, -1))
-    C = _coefficients(X, verts, pts, fixed_vertices)  # (3, R)
-    Cu = _coefficients(X, jnp.maximum(cand_u, 0), pts, fixed_vertices)  # (W, R)
+    C = rows(verts)  # (3, R)
+    Cu = rows(jnp.maximum(cand_u, 0))  # (W, R)
     e, w = targets[i], weights[i]
     cp = b @ C
     wres = w * (cp - e)
-    slope = 2.0 * (Cu - cp) @ wres
-    scale = jnp.abs(Cu - cp) @ jnp.abs(wres)
+    # slope = 2 (Cu − cp)·wres; scale = (Cu + cp)·|wres| ≥ |Cu − cp|·|wres| (coefficients ≥ 0)
+    cu = Cu @ jnp.stack([wres, jnp.abs(wres)], 1)  # (W, 2)
+    slope = 2.0 * (cu[:, 0] - cp @ wres)
+    scale = cu[:, 1] + cp @ jnp.abs(wres)
     length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - b @ X.vertices[verts], axis=-1)
     ok = (cand_u >= 0) & (slope < -1e-6 * scale) & (length > 1e-6 * X.diameter)
     rate = jnp.where(ok, slope / jnp.where(length > 0, length, 1.0), jnp.inf)  # per unit length
@@ -170,7 +174,7 @@ def _hop(i, pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights):
     return t_new, jnp.where(hop, b @ same, b)  # the same point in the new face's frame
 
 
-def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweeps: int = 1) -> MeshPoints:
+def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweeps: int = 1, vertex_field=None) -> MeshPoints:
     """``n_sweeps`` Gauss-Seidel sweeps of block steps over all points (eq. 31-33), each
     followed by the face hops of all points.
 
@@ -178,15 +182,29 @@ def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweep
       pts: n points on X.
       fixed_vertices: (m,) vertices of X at fixed positions (the other shape's samples, for
         the mixed term of eq. 40).
-      targets: (n, n + m) wanted distances from point i to every point j and fixed vertex k.
-      weights: (n, n + m) non-negative weights (zero on the diagonal and for inactive terms).
+      targets: (n, n + m + E) wanted distances from point i to every point j and fixed vertex
+        k, then wanted values of the E interpolated vertex fields at point i.
+      weights: (n, n + m + E) non-negative weights (zero on the diagonal and for inactive terms).
+      vertex_field: optional (V, E) per-vertex values interpolated like the distances, e.g.
+        the membership of the partial problem (the D-terms of eq. 43); default none (E = 0).
     """
     n = pts.faces.shape[0]
     points = jnp.arange(n)
+    if vertex_field is None:
+        vertex_field = jnp.zeros((X.vertices.shape[0], 0), X.geodesics.dtype)
+    args = (X, fixed_vertices, vertex_field, targets, weights)
+    fixed_rows = jnp.concatenate([X.geodesics[:, fixed_vertices], vertex_field], 1)  # (V, m + E), fixed
 
     def one_sweep(_, pts):
-        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, X, fixed_vertices, targets, weights), pts)
-        faces, bary = jax.vmap(lambda i: _hop(i, pts, X, fixed_vertices, targets, weights))(points)
+        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, *args), pts)
+        # The hop tests read one table of vertex-to-point distances (contiguous rows of D,
+        # computed once per sweep) instead of scattered lookups per point.
+        table = field(X, pts)
+
+        def rows(vids):
+            return jnp.concatenate([table[vids], fixed_rows[vids]], 1)
+
+        faces, bary = jax.vmap(lambda i: _hop(i, pts, X, rows, targets, weights))(points)
         return MeshPoints(faces, bary)
 
     return jax.lax.fori_loop(0, n_sweeps, one_sweep, pts)

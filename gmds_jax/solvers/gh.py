@@ -20,9 +20,10 @@ from jaxtyping import Array, Float
 from ..losses import LINF_SCHEDULE, irls_weights, rho
 from ..problems import Sampled
 from .embedding import MeshPoints, place_at_vertices, point_to_point, sweep, vertex_to_points
+from .embedding import field as vertex_field
 from .init import best_discrete_maps
 
-__all__ = ["GMDSOptions", "GHSolution", "solve_gh", "distortions", "levels_for"]
+__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,26 +125,82 @@ def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str 
     return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
 
 
-def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions):
-    """What the solver minimises: the max distortion for L∞, the stress otherwise."""
+class Parts(eqx.Module):
+    """Fixed fuzzy parts for the weighted embedding step of the partial problem (eq. 43).
+
+    m_a (n,), m_b (m,): memberships of the samples; field_a (V_A,), field_b (V_B,): the same
+    memberships on the mesh vertices (interpolated at the images, for the D-terms);
+    D: () weight of the out-of-part terms (≥ the larger diameter).
+    """
+
+    m_a: Float[Array, " n"]
+    m_b: Float[Array, " m"]
+    field_a: Float[Array, " VA"]
+    field_b: Float[Array, " VB"]
+    D: Float[Array, ""]
+
+
+def interpolate(values, X: Sampled, pts: MeshPoints):
+    """(n,) a per-vertex field (V,) of X interpolated at mesh points (barycentric)."""
+    return jnp.sum(pts.bary * values[X.faces[pts.faces]], axis=1)
+
+
+def fuzzy_terms(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts | None):
+    """The terms of eq. 19/43 (the plain residuals of eq. 38 when ``parts`` is None):
+    membership-weighted residuals (r_f, r_g, r_m) and the out-of-part terms
+    D m_a (1 − m_b(f)) (n,) and D m_b (1 − m_a(g)) (m,) (empty without parts); and d_S(s, g)."""
+    r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
+    if parts is None:
+        return (r_f, r_g, r_m), (), d_a_g
+    return *membership_terms((r_f, r_g, r_m), A, B, f, g, parts), d_a_g
+
+
+def membership_terms(residuals, A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts):
+    """Eq. 43's terms from the plain residuals (r_f, r_g, r_m) of maps f, g: the residuals
+    weighted by the memberships, and the out-of-part terms (D m_a (1 − m_b(f)), D m_b (1 − m_a(g)))."""
+    r_f, r_g, r_m = residuals
+    ma, mb = parts.m_a, parts.m_b
+    weighted = (ma[:, None] * ma * r_f, mb[:, None] * mb * r_g, ma[:, None] * mb * r_m)
+    outs = (parts.D * ma * (1 - interpolate(parts.field_b, B, f)), parts.D * mb * (1 - interpolate(parts.field_a, A, g)))
+    return weighted, outs
+
+
+def _out_weights(mu):
+    """Measure weights of the out-of-part terms: each counts like one pair term."""
+    return mu / mu.shape[0]
+
+
+def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions, outs=()):
+    """What the solver minimises: the max distortion for L∞, the stress otherwise (with the
+    out-of-part terms ``outs`` of the partial problem, if any)."""
     if opts.loss == "linf":
-        return _max_distortion(r_f, r_g, r_m)
-    return _stress(r_f, r_g, r_m, mu, nu, opts.loss, opts.p, opts.eps)
+        return jnp.max(jnp.stack([_max_distortion(r_f, r_g, r_m), *(jnp.max(o) for o in outs)]))
+    stress = _stress(r_f, r_g, r_m, mu, nu, opts.loss, opts.p, opts.eps)
+    for o, w in zip(outs, (mu, nu)):
+        stress = stress + jnp.sum(_out_weights(w) * rho(o, opts.loss, p=opts.p, eps=opts.eps))
+    return stress
 
 
-def _score(A, B, f, g, opts: GMDSOptions):
-    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
-    return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts)
+def _score(A, B, f, g, opts: GMDSOptions, parts: Parts | None = None):
+    (r_f, r_g, r_m), outs, _ = fuzzy_terms(A, B, f, g, parts)
+    return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts, outs)
 
 
-def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions, rounds: int):
+def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions, rounds: int, parts: Parts | None = None):
     """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B;
-    returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round)."""
+    returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round).
+
+    With ``parts`` the terms are those of eq. 43: residuals weighted by the memberships, and
+    the out-of-part terms as an interpolated vertex field (target 1) in the sweeps."""
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
     mu, nu = A.measure, B.measure
     schedule = jnp.asarray(LINF_SCHEDULE, DA.dtype)
     eye_n = 1 - jnp.eye(mu.shape[0], dtype=DA.dtype)
     eye_m = 1 - jnp.eye(nu.shape[0], dtype=DA.dtype)
+    if parts is None:
+        m_a, m_b = jnp.ones_like(mu), jnp.ones_like(nu)
+    else:
+        m_a, m_b = parts.m_a, parts.m_b
 
     def keep_best(best, f, g, score):
         better = score < best[2]
@@ -151,44 +208,63 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
 
     def one_round(r, state):
         f, g, best = state
-        r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
-        best = keep_best(best, f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts))
-        # One scale for all three families keeps their relative weights (L_p, L∞).
-        scale = _max_distortion(r_f, r_g, r_m)
+        (r_f, r_g, r_m), outs, d_a_g = fuzzy_terms(A, B, f, g, parts)
+        best = keep_best(best, f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs))
+        # One scale for all term families keeps their relative weights (L_p, L∞).
+        scale = jnp.max(jnp.stack([_max_distortion(r_f, r_g, r_m), *(jnp.max(o) for o in outs)]))
         p = schedule[jnp.minimum(r, len(LINF_SCHEDULE) - 1)] if opts.loss == "linf" else opts.p
 
         def w(res):
             return irls_weights(res, opts.loss, p=p, eps=opts.eps, scale=scale)
 
-        w_f = jnp.outer(mu, mu) * w(r_f) * eye_n
-        w_g = jnp.outer(nu, nu) * w(r_g) * eye_m
-        w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m)
-        f = sweep(f, B, B.samples, jnp.concatenate([DA, d_a_g], 1), jnp.concatenate([w_f, w_m], 1), opts.sweeps)
+        # Weighted residuals m_i m_j r_ij: the least-squares weight of r_ij is (m_i m_j)² w.
+        w_f = jnp.outer(mu, mu) * w(r_f) * eye_n * jnp.outer(m_a, m_a) ** 2
+        w_g = jnp.outer(nu, nu) * w(r_g) * eye_m * jnp.outer(m_b, m_b) ** 2
+        w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m) * jnp.outer(m_a, m_b) ** 2
+        f_targets, f_weights, g_targets, g_weights = [DA, d_a_g], [w_f, w_m], [DB], [w_g, w_m.T]
+        f_field = g_field = None
+        if parts is not None:  # D m (1 − b·field): target 1 for the interpolated field
+            f_targets.append(jnp.ones_like(mu)[:, None])
+            f_weights.append((_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None])
+            g_weights.append((_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None])
+            f_field, g_field = parts.field_b[:, None], parts.field_a[:, None]
+        f = sweep(f, B, B.samples, jnp.concatenate(f_targets, 1), jnp.concatenate(f_weights, 1), opts.sweeps, f_field)
         d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)
-        g = sweep(g, A, A.samples, jnp.concatenate([DB, d_b_f], 1), jnp.concatenate([w_g, w_m.T], 1), opts.sweeps)
+        g_targets.append(d_b_f)
+        if parts is not None:
+            g_targets.append(jnp.ones_like(nu)[:, None])
+        g = sweep(g, A, A.samples, jnp.concatenate(g_targets, 1), jnp.concatenate(g_weights, 1), opts.sweeps, g_field)
         return f, g, best
 
     start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
     f, g, best = jax.lax.fori_loop(0, rounds, one_round, (f, g, start))
-    return keep_best(best, f, g, _score(A, B, f, g, opts))
+    return keep_best(best, f, g, _score(A, B, f, g, opts, parts))
 
 
-def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int) -> MeshPoints:
+def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> MeshPoints:
     """Images on B of A's samples [n_old, n_new) by interpolation from the solved coarse
-    level: the vertex of B whose distances to the coarse images best match (L2, μ-weighted)
-    the distances from the new sample to the coarse samples (§6.4)."""
+    level: the vertex of B whose distances to the coarse images best match (L2, μ-weighted,
+    and by the squared memberships ``m`` of A's samples if given) the distances from the new
+    sample to the coarse samples (§6.4)."""
     n_old = pts.faces.shape[0]
-    field = vertex_to_points(B.geodesics, B.faces, jnp.arange(B.vertices.shape[0]), pts)  # (V, n_old)
+    field = vertex_field(B, pts)  # (V, n_old)
     want = A.geodesics[A.samples[n_old:n_new, None], A.samples[None, :n_old]]  # (n_add, n_old)
-    mu = A.measure[:n_old]
+    mu = A.measure[:n_old] if m is None else A.measure[:n_old] * m[:n_old] ** 2
     cost = ((field**2) @ mu)[:, None] - 2.0 * field @ (mu * want).T  # (V, n_add), up to a constant per column
     cost = jnp.where(B.valid[:, None], cost, jnp.inf)
     new = place_at_vertices(B, jnp.argmin(cost, axis=0).astype(jnp.int32))
     return MeshPoints(jnp.concatenate([pts.faces, new.faces]), jnp.concatenate([pts.bary, new.bary]))
 
 
-def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSolution:
-    """Minimum-distortion maps f: A → B and g: B → A (eq. 38-40); pure, jit/vmap-able."""
+def _prefix_parts(parts: Parts | None, n: int) -> Parts | None:
+    return None if parts is None else eqx.tree_at(lambda x: (x.m_a, x.m_b), parts, (parts.m_a[:n], parts.m_b[:n]))
+
+
+def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: Parts | None = None) -> GHSolution:
+    """Minimum-distortion maps f: A → B and g: B → A (eq. 38-40); pure, jit/vmap-able.
+
+    With ``parts`` (fixed fuzzy parts), the maps minimise the fuzzy distortion of eq. 43
+    instead, from the initialisation on (the returned distortions are still eq. 38's)."""
     N, M = A.n_samples, B.n_samples
     if N != M:
         raise ValueError(f"both shapes need the same number of samples, got {N} and {M}")
@@ -196,14 +272,19 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions()) -> GHSol
     n0 = sizes[0]
     n_hyp = opts.hypotheses if opts.reflections else 1
     search = (n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
-    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp)
-    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp)
+    part_ab = part_ba = None
+    if parts is not None:
+        part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)
+        part_ba = (parts.m_b, parts.m_a, parts.D, parts.field_b, parts.field_a)
+    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab)
+    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba)
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)
         if not first:
-            f, g = _extend(f, a, b, n), _extend(g, b, a, n)
-        return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds)
+            m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
+            f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
+        return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds, _prefix_parts(parts, n))
 
     # Every initial map goes through the coarse levels (the only level if there is one); the
     # best continues to full resolution.

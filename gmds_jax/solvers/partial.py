@@ -1,0 +1,263 @@
+"""Fuzzy partial similarity: Pareto frontier ε(λ) by alternating GMDS and memberships
+(§4.3, §6.7, eq. 41-43, Algorithm 3).
+
+For each partiality bound λ (a fraction of μ(S) + μ(Q)), the maps f, g and the memberships
+m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
+  * memberships fixed: the weighted GMDS of eq. 43 (``gh._irls`` with ``Parts``);
+  * maps fixed: the membership problem of eq. 42, min over m of the max term under
+    0 ≤ m ≤ 1 and the partiality constraint, solved by projected gradient on a smooth L_p
+    approximation of the max, posed as a fixed point for ``optimistix.fixed_point``.
+The λ values are scanned in increasing order with warm starts (``lax.scan``, λ traced: one
+compile for the whole frontier).  The previous λ's solution is feasible for the next one and
+competes with it, so the frontier is non-increasing by construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Float, Int
+
+from ..problems import Sampled, pad_sampled
+from .embedding import MeshPoints, field, place_at_vertices
+from .gh import GMDSOptions, Parts, _irls, fuzzy_terms, interpolate, membership_terms, solve_gh
+
+__all__ = ["PartialOptions", "ParetoSolution", "solve_partial", "solve_partial_both", "fuzzy_distortion", "nearest_sample", "project_partiality"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PartialOptions:
+    """Static options of the frontier solver.
+
+    Attributes:
+      alternations: map / membership alternations per λ (Algorithm 3's repeat loop).
+      crispness: D as a multiple of the larger diameter (Theorem 3 needs ≥ 1; larger D gives
+        crisper parts, §6.7).
+      membership_steps: projected-gradient steps per membership solve.
+      membership_p: exponent of the smooth L_p approximation of the max in eq. 42.
+      membership_step: largest membership change of the first step (later steps shrink
+        geometrically to 1 % of it).
+      rounding: let the crisp parts (memberships thresholded at ½) compete with the fuzzy ones.
+    """
+
+    alternations: int = 4
+    crispness: float = 1.0
+    membership_steps: int = 100
+    membership_p: float = 16.0
+    membership_step: float = 0.2
+    rounding: bool = True
+
+
+class ParetoSolution(eqx.Module):
+    """The frontier at the given λ (L,): ε (½ max of eq. 43's terms, exact), the partiality
+    reached (≤ λ), the memberships and the maps at each frontier point."""
+
+    epsilons: Float[Array, " L"]
+    partialities: Float[Array, " L"]
+    m_a: Float[Array, "L N"]
+    m_b: Float[Array, "L M"]
+    f: MeshPoints  # faces (L, N), bary (L, N, 3)
+    g: MeshPoints
+
+
+def nearest_sample(X: Sampled) -> Int[Array, " V"]:
+    """(V,) the sample nearest (geodesically) to each vertex: memberships extend from the
+    samples to the mesh piecewise constantly on the Voronoi cells, then barycentrically
+    inside the faces (the interpolation of §6.7)."""
+    return jnp.argmin(X.geodesics[:, X.samples], axis=1).astype(jnp.int32)
+
+
+def _parts(m_a, m_b, near_a, near_b, D) -> Parts:
+    return Parts(m_a, m_b, m_a[near_a], m_b[near_b], D)
+
+
+def fuzzy_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts):
+    """½ max of the five term families of eq. 19/43 (the fuzzy GH distortion of the maps)."""
+    (r_f, r_g, r_m), outs, _ = fuzzy_terms(A, B, f, g, parts)
+    terms = [jnp.max(jnp.abs(r)) for r in (r_f, r_g, r_m)] + [jnp.max(o) for o in outs]
+    return 0.5 * jnp.max(jnp.stack(terms))
+
+
+def project_partiality(y, weights, floor):
+    """Projection of y onto {0 ≤ m ≤ 1, weightsᵀm ≥ floor} in the metric Σ weights·(m − y)²:
+    m = clip(y + τ, 0, 1) with the smallest τ ≥ 0 that meets the constraint (a monotone 1-D
+    root, found by ``optimistix.Bisection``; the returned point is feasible)."""
+
+    def deficit(t, _):
+        return weights @ jnp.clip(y + t, 0.0, 1.0) - floor
+
+    upper = jnp.maximum(1.0 - jnp.min(y), 0.0) + 1e-3  # clip(y + upper) = 1 meets any floor ≤ 1
+    solver = optx.Bisection(rtol=1e-6, atol=1e-6, flip=False)  # the deficit increases with τ
+    tau = optx.root_find(deficit, solver, 0.5 * upper, options={"lower": 0.0, "upper": upper}, max_steps=64, throw=False).value
+    tau = jnp.where(deficit(0.0, None) >= 0, 0.0, tau)
+    m = jnp.clip(y + tau, 0.0, 1.0)
+    # Bisection stops within tolerance of the root: step up to the feasible side if needed.
+    return jnp.where(weights @ m >= floor, m, jnp.clip(y + tau + 1e-5, 0.0, 1.0))
+
+
+def _membership_step(A, B, f, g, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions):
+    """Memberships for eq. 42 with the maps fixed: projected descent (in the partiality
+    metric, where the projection onto the box and the partiality constraint is a uniform
+    shift) on a smooth L_p max of the terms, with normalised, geometrically shrinking steps
+    (from ``membership_step`` to 1 % of it); the iterate with the lowest exact max is kept."""
+    n = m_a.shape[0]
+    p = jnp.asarray(popts.membership_p, m_a.dtype)
+    mu, nu = A.measure, B.measure
+    family_weights = (jnp.outer(mu, mu), jnp.outer(nu, nu), jnp.outer(mu, nu), mu, nu)  # each sums to 1
+    residuals, _, _ = fuzzy_terms(A, B, f, g, None)  # the maps are fixed: residuals once
+
+    def terms(x):
+        weighted, outs = membership_terms(residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D))
+        return tuple(jnp.abs(r) for r in weighted) + outs
+
+    def exact_max(x):
+        return jnp.max(jnp.stack([jnp.max(t) for t in terms(x)]))
+
+    def smooth_max(x):
+        ts = terms(x)
+        # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
+        s = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny))
+        return s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
+
+    decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
+
+    def step(k, carry):
+        x, best, best_value = carry
+        grad = jax.grad(smooth_max)(x) / weights
+        size = popts.membership_step * decay**k / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
+        x = project_partiality(x - size * grad, weights, floor)
+        value = exact_max(x)
+        better = value < best_value
+        return x, jnp.where(better, x, best), jnp.where(better, value, best_value)
+
+    x0 = jnp.concatenate([m_a, m_b])
+    _, x, _ = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, exact_max(x0)))
+    return x[:n], x[n:]
+
+
+def _peel(A, B, f, g, weights, lam):
+    """Crisp parts by greedy peeling with the maps fixed (a discrete start for eq. 42): while
+    the partiality budget λ allows, drop the sample of the worst remaining pair term that has
+    the larger μ-weighted sum of residuals to the remaining samples.  Returns (m_a, m_b) ∈ {0, 1}."""
+    n = A.n_samples
+    (r_f, r_g, r_m), _, _ = fuzzy_terms(A, B, f, g, None)
+    C = jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])  # (n+m, n+m)
+
+    def drop(_, carry):
+        keep, used, done = carry
+        Ck = C * keep[:, None] * keep[None, :]
+        i, j = jnp.unravel_index(jnp.argmax(Ck), Ck.shape)
+        badness = Ck @ weights
+        k = jnp.where(badness[i] >= badness[j], i, j)
+        ok = ~done & (used + weights[k] <= lam) & (Ck[i, j] > 0)
+        return keep.at[k].set(jnp.where(ok, 0.0, keep[k])), used + jnp.where(ok, weights[k], 0.0), done | ~ok
+
+    keep0 = jnp.ones_like(weights)
+    keep, _, _ = jax.lax.fori_loop(0, weights.shape[0], drop, (keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool)))
+    return keep[:n], keep[n:]
+
+
+def _relocate(pts: MeshPoints, X: Sampled, Y: Sampled, m_x, field_y) -> MeshPoints:
+    """Images on Y of X's in-part samples (m_x ≥ ½) that lie outside Y's part (interpolated
+    membership < ½) jump to the in-part vertex of Y whose distances to the other in-part
+    images best match (μ m²-weighted L2) the sample's distances in X (as new points are
+    placed in §6.4).  Deep inside an excluded region the out-of-part term of eq. 43 is flat,
+    so the block steps alone would not bring such points back."""
+    want = X.sample_geodesics()  # (n, n)
+    to_images = field(Y, pts)  # (V, n)
+    w = X.measure * m_x**2
+    cost = ((to_images**2) @ w)[:, None] - 2.0 * to_images @ (w * want).T  # (V, n), up to a constant per column
+    cost = jnp.where((Y.valid & (field_y >= 0.5))[:, None], cost, jnp.inf)
+    target = place_at_vertices(Y, jnp.argmin(cost, axis=0).astype(jnp.int32))
+    move = (m_x >= 0.5) & (interpolate(field_y, Y, pts) < 0.5) & jnp.any(jnp.isfinite(cost), axis=0)
+    return MeshPoints(jnp.where(move, target.faces, pts.faces), jnp.where(move[:, None], target.bary, pts.bary))
+
+
+def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptions(), popts: PartialOptions = PartialOptions()) -> ParetoSolution:
+    """Frontier points ε(λ) for the increasing partiality bounds ``lambdas`` (L,) (Algorithm 3).
+
+    Each alternation solves the maps for the current memberships twice, warm (relocation and
+    IRLS from the previous maps) and fresh (the whole multiresolution GMDS with the fuzzy
+    terms, from the discrete initialisation), keeps the better, then updates the
+    memberships.  The first λ starts from m = 1 (for λ = 0 this is the Gromov-Hausdorff
+    problem); each next λ from the previous λ's best, which stays feasible and competes, so
+    ε(λ) is non-increasing.  Pure: jit-able, vmappable over pairs, λ traced.
+    """
+    dtype = A.geodesics.dtype
+    lambdas = jnp.asarray(lambdas, dtype)
+    n = A.n_samples
+    near_a, near_b = nearest_sample(A), nearest_sample(B)
+    D = jnp.asarray(popts.crispness, dtype) * jnp.maximum(A.diameter, B.diameter)
+    weights = jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (A.area + B.area)  # partiality (eq. 18)
+
+    def parts(m_a, m_b):
+        return _parts(m_a, m_b, near_a, near_b, D)
+
+    def evaluate(f, g, m_a, m_b):
+        return fuzzy_distortion(A, B, f, g, parts(m_a, m_b))
+
+    def _fresh(P):
+        sol = solve_gh(A, B, opts, P)
+        return sol.f, sol.g
+
+    def keep_best(best, candidate):
+        better = candidate[-1] < best[-1]
+        return jax.tree.map(lambda new, old: jnp.where(better, new, old), candidate, best)
+
+    def frontier_point(best, lam):
+        floor = 1.0 - lam
+
+        def alternate(k, carry):
+            (f, g, m_a, m_b, eps), best = carry
+            P = parts(m_a, m_b)
+            # Maps for the current memberships: warm (relocation and IRLS from the current maps)
+            # and, after a peeling (new parts) or when there are no maps yet, fresh.
+            fresh_f, fresh_g = jax.lax.cond((k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g))
+            warm_f, warm_g, _ = _irls(A, B, _relocate(f, A, B, m_a, P.field_b), _relocate(g, B, A, m_b, P.field_a), opts, opts.rounds, P)
+            state = keep_best((fresh_f, fresh_g, m_a, m_b, evaluate(fresh_f, fresh_g, m_a, m_b)), (warm_f, warm_g, m_a, m_b, evaluate(warm_f, warm_g, m_a, m_b)))
+            best = keep_best(best, state)
+            f, g = state[0], state[1]
+            # Alternations take turns: greedy crisp peeling (a discrete restart of the parts) and
+            # the continuous membership step.
+            m_a, m_b = jax.lax.cond(
+                k % 2 == 0,
+                lambda: _peel(A, B, f, g, weights, lam),
+                lambda: _membership_step(A, B, f, g, m_a, m_b, near_a, near_b, D, weights, floor, popts),
+            )
+            if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on the exact ε
+                crisp = project_partiality((jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor)
+                use = evaluate(f, g, crisp[:n], crisp[n:]) < evaluate(f, g, m_a, m_b)
+                m_a, m_b = jnp.where(use, crisp[:n], m_a), jnp.where(use, crisp[n:], m_b)
+            state = (f, g, m_a, m_b, evaluate(f, g, m_a, m_b))
+            return state, keep_best(best, state)
+
+        _, best = jax.lax.fori_loop(0, popts.alternations, alternate, (best, best))
+        f, g, m_a, m_b, eps = best
+        return best, (eps, 1.0 - weights @ jnp.concatenate([m_a, m_b]), m_a, m_b, f, g)
+
+    # No maps yet: the first alternation's fresh solve provides them (ε = ∞ loses every test).
+    start = (place_at_vertices(B, B.samples), place_at_vertices(A, A.samples), jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype), jnp.asarray(jnp.inf, dtype))
+    _, (eps, partiality, m_a, m_b, f, g) = jax.lax.scan(frontier_point, start, lambdas)
+    return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g)
+
+
+def solve_partial_both(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptions(), popts: PartialOptions = PartialOptions()) -> ParetoSolution:
+    """``solve_partial`` with both role assignments, (A, B) and (B, A), vmapped (the shapes are
+    padded to common sizes), and at each λ the better of the two: the alternation is not
+    symmetric in its roles, and its local minima differ by up to ~25 % in ε between them.
+    The frontier stays non-increasing (a pointwise minimum of two non-increasing ones)."""
+    size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
+    Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
+
+    def stack(x, y):
+        return jax.tree.map(lambda a, b: jnp.stack([a, b]), x, y)
+
+    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(stack(Ap, Bp), stack(Bp, Ap))
+    ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
+    ba = ParetoSolution(ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f)  # seen from (A, B)
+    take = ba.epsilons < ab.epsilons  # (L,)
+    return jax.tree.map(lambda x, y: jnp.where(take.reshape((-1,) + (1,) * (x.ndim - 1)), y, x), ab, ba)

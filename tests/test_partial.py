@@ -1,0 +1,126 @@
+"""Partial similarity (§4, §6.7): fuzzy parts, Pareto frontiers, the Salukwadze distance."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gmds_jax as gj
+from gmds_jax import datasets
+from gmds_jax.solvers.partial import project_partiality
+
+N_VERTICES = 450
+
+
+@pytest.fixture(scope="module")
+def shapes():
+    mask = datasets.articulated_shape("quadruped", seed=10).mask
+    barred, bar_row = datasets.with_bar(mask)
+    a = gj.load_shape(mask, n_vertices=N_VERTICES)
+    b = gj.load_shape(barred, n_vertices=N_VERTICES)
+    other = gj.load_shape(datasets.articulated_shape("star", seed=3).mask, n_vertices=N_VERTICES)
+    return a, b, other, bar_row
+
+
+@pytest.fixture(scope="module")
+def bar_result(shapes):
+    a, b, _, _ = shapes
+    return gj.partial_similarity(a, b)
+
+
+def test_shape_against_itself_has_zero_frontier(shapes):
+    a = shapes[0]
+    r = gj.partial_similarity(a, a)
+    assert float(jnp.max(r.epsilons)) <= 1e-3 * float(a.diameter)
+    assert float(r.salukwadze) <= 1e-3
+    assert np.all(np.asarray(r.membership_a) >= 0.99)  # nothing needs to be cut
+
+
+def test_extra_part_is_cut_off(shapes, bar_result):
+    a, b, _, bar_row = shapes
+    r = bar_result
+    lam, eps = np.asarray(r.lambdas), np.asarray(r.epsilons)
+    assert lam[0] == 0.0 and np.all(np.diff(eps) <= 0)  # non-increasing frontier
+    assert np.all(np.asarray(r.partialities) <= lam + 1e-4)
+    k15 = int(np.argmin(np.abs(lam - 0.15)))
+    assert eps[k15] <= 0.3 * eps[0]  # removing the bar makes the shapes nearly isometric
+    # Memberships at the Salukwadze point: the bar's samples out, the rest in.
+    on_bar = np.asarray(r.points_b)[:, 1] < bar_row
+    m_b = np.asarray(r.membership_b)
+    assert on_bar.sum() >= 3
+    assert m_b[on_bar].mean() <= 0.3 and m_b[~on_bar].mean() >= 0.7
+    assert np.asarray(r.membership_a).mean() >= 0.7
+    # The crisp parts and the partial correspondence (eq. 24) follow the memberships.
+    pa, fa, pb, gb = r.partial_correspondence()
+    assert len(pa) == int(r.part_a.sum()) and fa.shape == pa.shape and len(pb) == int(r.part_b.sum())
+    assert not np.any(np.asarray(r.part_b)[on_bar] & (m_b[on_bar] < r.delta))
+
+
+def test_salukwadze_smaller_than_against_unrelated_shape(shapes, bar_result):
+    a, _, other, _ = shapes
+    unrelated = gj.partial_similarity(a, other)
+    assert float(bar_result.salukwadze) < 0.5 * float(unrelated.salukwadze)
+
+
+def test_partial_similarity_is_symmetric(shapes, bar_result):
+    a, b, _, _ = shapes
+    r = gj.partial_similarity(b, a)
+    np.testing.assert_array_equal(np.asarray(r.epsilons), np.asarray(bar_result.epsilons))
+    np.testing.assert_array_equal(np.asarray(r.membership_a), np.asarray(bar_result.membership_b))
+    assert float(r.salukwadze) == float(bar_result.salukwadze)
+
+
+def test_projection_onto_box_and_partiality():
+    rng = np.random.default_rng(0)
+    w = jnp.asarray(rng.uniform(0.5, 1.5, 40))
+    w = w / w.sum()
+    y = jnp.asarray(rng.normal(0.3, 0.6, 40))
+    m = project_partiality(y, w, 0.8)
+    assert float(jnp.min(m)) >= 0 and float(jnp.max(m)) <= 1
+    assert float(w @ m) >= 0.8 - 1e-6
+    # Optimality: m = clip(y + τ) for one τ ≥ 0 (the KKT form), so moving mass can't help.
+    tau = np.asarray(m - y)[(np.asarray(m) > 1e-6) & (np.asarray(m) < 1 - 1e-6)]
+    assert np.ptp(tau) < 1e-5 and tau.min() >= -1e-6
+    feasible = jnp.clip(y, 0, 1)
+    assert np.allclose(project_partiality(feasible, w, float(w @ feasible) - 0.01), feasible)
+
+
+def test_bad_input(shapes):
+    a = shapes[0]
+    with pytest.raises(ValueError, match="lambdas"):
+        gj.partial_similarity(a, a, lambdas=[0.0, 1.5])
+    with pytest.raises(ValueError, match="lambdas"):
+        gj.partial_similarity(a, a, lambdas=[])
+    with pytest.raises(ValueError, match="crispness"):
+        gj.partial_similarity(a, a, crispness=0.5)
+    with pytest.raises(ValueError, match="delta"):
+        gj.partial_similarity(a, a, delta=0.0)
+    with pytest.raises(ValueError, match="unknown GMDS option"):
+        gj.partial_similarity(a, a, not_an_option=1)
+
+
+def test_delta_changes_the_crisp_parts_only(shapes, bar_result):
+    a, b, _, _ = shapes
+    r = dataclasses.replace(bar_result, delta=0.9)
+    assert int(r.part_b.sum()) <= int(bar_result.part_b.sum())
+    np.testing.assert_array_equal(np.asarray(r.membership_b), np.asarray(bar_result.membership_b))
+
+
+def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shapes):
+    """Intransitivity (Fig. 5): a snake and a star joined into one silhouette (the 'centaur')
+    is partially similar to each (smaller Salukwadze distance than between them), and fully
+    similar to neither (relative to the diameters, its Gromov-Hausdorff distance to each is of
+    the order of the one between the parts, and well above its partial ε)."""
+    snake = datasets.articulated_shape("snake", seed=3).mask
+    star = datasets.articulated_shape("star", seed=4).mask
+    x, y, c = (gj.load_shape(m, n_vertices=N_VERTICES) for m in (snake, star, datasets.composite(snake, star)))
+    xc, yc, xy = gj.partial_similarity(x, c), gj.partial_similarity(y, c), gj.partial_similarity(x, y)
+    d_xc, d_yc, d_xy = (float(r.salukwadze) for r in (xc, yc, xy))
+    assert max(d_xc, d_yc) < 0.9 * d_xy
+    def relative_gh(r, s, t):
+        return float(r.epsilons[0]) / max(float(s.diameter), float(t.diameter))
+
+    for r, part in ((xc, x), (yc, y)):
+        assert relative_gh(r, part, c) >= 0.6 * relative_gh(xy, x, y)
+        assert float(r.epsilons[0]) >= 1.5 * float(r.epsilons[int(r.index)])
