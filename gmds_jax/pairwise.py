@@ -170,7 +170,8 @@ def pairwise_distances(
         for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
             sel = (group[first] == ga) & (group[second] == gb)
             src_a, src_b = first[sel], second[sel]
-            for k, n, a, b in _chunks(position[src_a], position[src_b], batch_size):
+            # No bigger chunks than there are pairs (small jobs compute no padding pairs).
+            for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
                 if kind == "gh":
                     d = _gh_chunk(stacks[ga], stacks[gb], a, b, opts)
                 else:
