@@ -3,10 +3,12 @@
 
 For each partiality bound λ (a fraction of μ(S) + μ(Q)), the maps f, g and the memberships
 m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
-  * memberships fixed: the weighted GMDS of eq. 43 (``gh._irls`` with ``Parts``);
+  * memberships fixed: the weighted GMDS of eq. 43 (``gh._irls`` / ``gh.solve_gh`` with
+    ``Parts``), warm from the current maps and, after a new crisp part, fresh;
   * maps fixed: the membership problem of eq. 42, min over m of the max term under
-    0 ≤ m ≤ 1 and the partiality constraint, solved by projected gradient on a smooth L_p
-    approximation of the max, posed as a fixed point for ``optimistix.fixed_point``.
+    0 ≤ m ≤ 1 and the partiality constraint, by turns greedy crisp peeling (``_peel``) and
+    projected descent on a smooth L_p approximation of the max (``_membership_step``; the
+    projection's shift is a 1-D root found by ``optimistix.Bisection``).
 The λ values are scanned in increasing order with warm starts (``lax.scan``, λ traced: one
 compile for the whole frontier).  The previous λ's solution is feasible for the next one and
 competes with it, so the frontier is non-increasing by construction.
