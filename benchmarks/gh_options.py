@@ -22,7 +22,8 @@ import numpy as np
 
 import gmds_jax as gj
 from gmds_jax import datasets
-from gmds_jax.pairwise import _group_padding, _stack
+from gmds_jax.pairwise import _group_padding
+from gmds_jax.problems import stack as stack_trees
 from gmds_jax.solvers.embedding import points_xy
 from gmds_jax.solvers.gh import GMDSOptions, solve_gh
 
@@ -34,7 +35,7 @@ def main(settings: list[str]) -> None:
     arts = datasets.make_dataset(CLASSES, 4, seed=0)
     prepared = [gj.sampled(gj.load_shape(a.mask, n_vertices=1000), 50) for a in arts]
     padded, _ = _group_padding(prepared, spread=float("inf"))
-    stack = _stack(padded)
+    stack = stack_trees(padded)
     K = len(arts)
     pairs = np.array([(i, j) for i in range(K) for j in range(i + 1, K)])
     labels = np.array([a.class_name for a in arts])

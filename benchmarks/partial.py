@@ -3,6 +3,7 @@
     python benchmarks/partial.py [--repeats 3] [--pot-repeats 10] [--n-vertices 450]
                                  [--n-vertices-data 600] [--n-samples 50] [--data PATH | --data ""]
                                  [--lambdas 0 0.05 ... 0.4] [--seed 10] [--bar-scale unit|common]
+                                 [--no-test-cases]
 
 Pairs:
   * "quadruped | quadruped+bar": the built-in quadruped (``articulated_shape("quadruped",
@@ -190,6 +191,33 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
     return row
 
 
+def print_test_cases(n_vertices: int):
+    """The cases of tests/test_partial.py (pixel units, default λ grid), with their figures."""
+    mask = datasets.articulated_shape("quadruped", seed=10).mask
+    barred, bar_row = datasets.with_bar(mask)
+    a, b = gj.load_shape(mask, n_vertices=n_vertices), gj.load_shape(barred, n_vertices=n_vertices)
+    star = gj.load_shape(datasets.articulated_shape("star", seed=3).mask, n_vertices=n_vertices)
+    r = gj.partial_similarity(a, b)
+    eps = np.asarray(r.epsilons)
+    k15 = int(np.argmin(np.abs(np.asarray(r.lambdas) - 0.15)))
+    on_bar = np.asarray(r.points_b)[:, 1] < bar_row
+    m_b = np.asarray(r.membership_b)
+    print("\n### The test cases (pixel units, 9 λ values)\n")
+    print(f"quadruped | quadruped+bar: ε = {np.array2string(eps, precision=2)} px; ε(0.15) / ε(0) = {eps[k15] / eps[0]:.3f}; "
+          f"at the Salukwadze point (λ = {float(r.partialities[int(r.index)]):.3f}): bar m̄ {m_b[on_bar].mean():.2f} "
+          f"({on_bar.sum()} samples), rest of b {m_b[~on_bar].mean():.3f}, a {np.asarray(r.membership_a).mean():.3f}; "
+          f"d_S = {float(r.salukwadze):.4f}")  # fmt: skip
+    print(f"quadruped | star: d_S = {float(gj.partial_similarity(a, star).salukwadze):.4f}")
+    print(f"quadruped | itself: max ε = {float(np.max(gj.partial_similarity(a, a).epsilons)):.3g} px")
+    snake_mask, star_mask = (datasets.articulated_shape(c, seed=s).mask for c, s in (("snake", 3), ("star", 4)))
+    x, y, c = (gj.load_shape(m, n_vertices=n_vertices) for m in (snake_mask, star_mask, datasets.composite(snake_mask, star_mask)))
+    for name, (p, q) in {"snake | composite": (x, c), "star | composite": (y, c), "snake | star": (x, y)}.items():
+        rr = gj.partial_similarity(p, q)
+        diam = max(float(p.diameter), float(q.diameter))
+        print(f"{name}: d_S = {float(rr.salukwadze):.4f}, ε(0) / max diameter = {float(rr.epsilons[0]) / diam:.3f}, "
+              f"ε at the Salukwadze point / max diameter = {float(rr.epsilons[int(rr.index)]) / diam:.3f}")  # fmt: skip
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3, help="warm repeats of the gmds_jax timings (median)")
@@ -202,6 +230,8 @@ def main():
     ap.add_argument("--seed", type=int, default=10, help="pose of the quadruped")
     ap.add_argument("--bar-scale", choices=("unit", "common"), default="unit",
                     help="bar pair: each shape at unit area (default), or both scaled by the quadruped's unit-area factor")
+    ap.add_argument("--test-cases", action=argparse.BooleanOptionalAction, default=True,
+                    help="also print the figures of the test cases (bar, star, itself, snake/star composite)")
     args = ap.parse_args()
     lams = sorted({float(x) for x in args.lambdas})
     if args.repeats < 1 or args.pot_repeats < 1:
@@ -263,6 +293,9 @@ def main():
                 if abs(r["lams"][j] - lam) < 1e-6:
                     print(f"  λ = {lam}: gmds_jax bar m̄ {r['bar_gmds'][j]:.2f} (one-by-one {r['bar_gmds1'][j]:.2f}); "
                           f"POT bar transported {r['bar_pot'][j]:.2f} (m = {r['masses'][j]:.2f})")  # fmt: skip
+
+    if args.test_cases:
+        print_test_cases(args.n_vertices)
 
 
 if __name__ == "__main__":

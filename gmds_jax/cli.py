@@ -158,11 +158,10 @@ def _cmd_correspond(args) -> int:
 
 def _cmd_partial(args) -> int:
     import gmds_jax as gj
+    from gmds_jax.distances import DEFAULT_LAMBDAS
 
     t0 = time.perf_counter()
     a, b = _load(args.a, args), _load(args.b, args)
-    from gmds_jax.distances import DEFAULT_LAMBDAS
-
     result = gj.partial_similarity(
         _scaled(a, args), _scaled(b, args), lambdas=args.lambdas or DEFAULT_LAMBDAS, n_samples=args.n_samples, delta=args.delta,
         crispness=args.crispness, loss=args.loss,

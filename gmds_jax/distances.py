@@ -24,7 +24,7 @@ from .problems import Sampled, bucket_size, pad_sampled, sampled
 from .solvers.embedding import points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
-from .solvers.partial import PartialOptions, solve_partial_both
+from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
 __all__ = [
     "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
@@ -70,11 +70,21 @@ class GHResult(eqx.Module):
 
     def swapped(self) -> GHResult:
         """The same result seen from (b, a)."""
-        return GHResult(
-            self.distance, self.dis_g, self.dis_f, self.dis_fg, self.stress,
-            self.points_b, self.g_points, self.points_a, self.f_points,
-            self.samples_b, self.samples_a, self.g_triangles, self.g_barycentric, self.f_triangles, self.f_barycentric,
-        )  # fmt: skip
+        return _swapped(self)
+
+
+_MIRRORED_PAIRS = (
+    ("dis_f", "dis_g"), ("points_a", "points_b"), ("f_points", "g_points"), ("samples_a", "samples_b"),
+    ("f_triangles", "g_triangles"), ("f_barycentric", "g_barycentric"),
+    ("membership_a", "membership_b"), ("memberships_a", "memberships_b"),
+)  # fmt: skip
+_MIRRORED = {**dict(_MIRRORED_PAIRS), **{b: a for a, b in _MIRRORED_PAIRS}}
+
+
+def _swapped(result):
+    """A ``GHResult`` / ``ParetoResult`` seen from (b, a): its a/b and f/g fields exchanged."""
+    values = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+    return dataclasses.replace(result, **{_MIRRORED[k]: v for k, v in values.items() if k in _MIRRORED})
 
 
 def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs) -> GMDSOptions:
@@ -159,9 +169,15 @@ def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float 
     opts = gmds_options(loss, p=p, eps=eps, **options)
     check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    return _in_canonical_order(A, B, lambda x, y: _solve_result(_bucketed(x), _bucketed(y), opts))
+
+
+def _in_canonical_order(A: Sampled, B: Sampled, solve):
+    """``solve(A, B)``, computed as ``solve(B, A).swapped()`` when B's key is the smaller, so
+    that the two orders of a pair give exactly the same result."""
     if fingerprint(A) > fingerprint(B):
-        return _solve_result(_bucketed(B), _bucketed(A), opts).swapped()
-    return _solve_result(_bucketed(A), _bucketed(B), opts)
+        return solve(B, A).swapped()
+    return solve(A, B)
 
 
 @functools.partial(jax.jit, static_argnames=("dim", "n_iter"))
@@ -261,12 +277,7 @@ class ParetoResult(eqx.Module):
 
     def swapped(self) -> ParetoResult:
         """The same result seen from (b, a)."""
-        return ParetoResult(
-            self.lambdas, self.epsilons, self.partialities, self.salukwadze, self.index,
-            self.membership_b, self.membership_a, self.memberships_b, self.memberships_a,
-            self.points_b, self.g_points, self.points_a, self.f_points, self.samples_b, self.samples_a,
-            self.g_triangles, self.g_barycentric, self.f_triangles, self.f_barycentric, self.delta,
-        )  # fmt: skip
+        return _swapped(self)
 
 
 def partial_options(**kwargs) -> PartialOptions:
@@ -294,7 +305,7 @@ def check_lambdas(lambdas) -> np.ndarray:
 @functools.partial(jax.jit, static_argnames=("opts", "popts"))
 def _solve_partial_result(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions):
     sol = solve_partial_both(A, B, lambdas, opts, popts)
-    score = sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities  # eq. 14
+    score = salukwadze_scores(sol, A, B)
     k = jnp.argmin(score)
     return ParetoResult(
         lambdas, sol.epsilons, sol.partialities, score[k], k, sol.m_a[k], sol.m_b[k], sol.m_a, sol.m_b,
@@ -332,10 +343,6 @@ def partial_similarity(
     opts = gmds_options(loss, **options)
     check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
-    dtype = A.geodesics.dtype
-    swap = fingerprint(A) > fingerprint(B)
-    if swap:
-        A, B = B, A
-    result = _solve_partial_result(_bucketed(A), _bucketed(B), jnp.asarray(lam, dtype), opts, popts)
-    result = dataclasses.replace(result, delta=float(delta))
-    return result.swapped() if swap else result
+    lam = jnp.asarray(lam, A.geodesics.dtype)
+    result = _in_canonical_order(A, B, lambda x, y: _solve_partial_result(_bucketed(x), _bucketed(y), lam, opts, popts))
+    return dataclasses.replace(result, delta=float(delta))

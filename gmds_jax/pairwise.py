@@ -16,10 +16,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .distances import DEFAULT_LAMBDAS, _bucketed, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
-from .problems import Sampled, pad_sampled
+from .problems import Sampled, pad_sampled, stack
 from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
-from .solvers.partial import PartialOptions, solve_partial_both
+from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
 __all__ = ["pairwise_distances", "prepare_shapes", "NORMALIZATIONS"]
 
@@ -43,23 +43,17 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("opts",))
-def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions):
-    def one(i, j):
-        A = jax.tree.map(lambda x: x[i], stack_a)
-        B = jax.tree.map(lambda x: x[j], stack_b)
-        return solve_gh(A, B, opts).distance
-
-    return jax.vmap(one)(ia, ib)
-
-
 @functools.partial(jax.jit, static_argnames=("opts", "popts"))
-def _partial_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, lambdas, opts: GMDSOptions, popts: PartialOptions):
+def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None):
+    """Distances of the pairs (stack_a[ia], stack_b[ib]): d_GH, or with ``popts`` the
+    Salukwadze distance of the frontier at ``lambdas``."""
+
     def one(i, j):
         A = jax.tree.map(lambda x: x[i], stack_a)
         B = jax.tree.map(lambda x: x[j], stack_b)
-        sol = solve_partial_both(A, B, lambdas, opts, popts)
-        return jnp.min(sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities)  # eq. 14
+        if popts is None:
+            return solve_gh(A, B, opts).distance
+        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))
 
     return jax.vmap(one)(ia, ib)
 
@@ -67,10 +61,6 @@ def _partial_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, lambdas, opts: GM
 @jax.jit
 def _cf_chunk(forms, ia, ib):
     return jax.vmap(lambda i, j: rigid_hausdorff(forms[i], forms[j]))(ia, ib)
-
-
-def _stack(xs):
-    return jax.tree.map(lambda *a: jnp.stack(a), *xs)
 
 
 def _chunks(ia, ib, size):
@@ -149,6 +139,8 @@ def pairwise_distances(
     opts = gmds_options(loss, **options) if kind != "cf" else None
     check_dtypes(*shapes)
     prepared = prepare_shapes(shapes, n_samples if kind != "cf" else max(n_samples, 100), normalize)
+    if lambdas is not None:
+        lambdas = jnp.asarray(lambdas, prepared[0].geodesics.dtype)
     keys = [fingerprint(x) for x in prepared]
     i_up, j_up = np.triu_indices(K, 1)
     # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
@@ -163,7 +155,7 @@ def pairwise_distances(
             bar.update(n)
     else:
         padded, group = _group_padding(prepared)
-        stacks = {g: _stack([padded[k] for k in np.flatnonzero(group == g)]) for g in np.unique(group)}
+        stacks = {g: stack([padded[k] for k in np.flatnonzero(group == g)]) for g in np.unique(group)}
         position = np.zeros(K, int)
         for g in np.unique(group):
             position[group == g] = np.arange(np.sum(group == g))
@@ -172,10 +164,7 @@ def pairwise_distances(
             src_a, src_b = first[sel], second[sel]
             # No bigger chunks than there are pairs (small jobs compute no padding pairs).
             for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
-                if kind == "gh":
-                    d = _gh_chunk(stacks[ga], stacks[gb], a, b, opts)
-                else:
-                    d = _partial_chunk(stacks[ga], stacks[gb], a, b, jnp.asarray(lambdas, prepared[0].geodesics.dtype), opts, popts)
+                d = _gh_chunk(stacks[ga], stacks[gb], a, b, opts, popts, lambdas)
                 D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(d)[:n]
                 bar.update(n)
     bar.close()

@@ -56,16 +56,17 @@ def _cell_colors(n: int):
     return cmap((order + 0.5) / n)[:, :3]
 
 
-def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None):
+def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None, grey_vertices=None):
     """Faces coloured by the cell label of their first vertex; cells not ``shown`` (and their
-    points) in light grey."""
+    points), and faces whose first vertex is in ``grey_vertices`` (V,) bool, in light grey."""
     v = np.asarray(vertices)
     f = np.asarray(faces)
     face_label = np.asarray(labels)[f[:, 0]]
     from matplotlib.collections import PolyCollection
 
     shown = np.ones(len(colors), bool) if shown is None else np.asarray(shown)
-    face_colors = np.where(shown[face_label][:, None], colors[face_label], 0.88)
+    visible = shown[face_label] & (True if grey_vertices is None else ~np.asarray(grey_vertices)[f[:, 0]])
+    face_colors = np.where(visible[:, None], colors[face_label], 0.88)
     ax.add_collection(PolyCollection(v[f], facecolors=face_colors, edgecolors="none"))
     p = np.asarray(points)[shown]
     ax.scatter(p[:, 0], p[:, 1], s=14, c=colors[shown], edgecolors="k", linewidths=0.6, zorder=3)
@@ -76,25 +77,32 @@ def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None):
     ax.set_title(title)
 
 
+def _image_cells(b, result, among=None):
+    """(V,) for each vertex of b the index of the nearest image f(s_i) (interpolated geodesics),
+    among the samples ``among`` (bool (N,)) if given."""
+    import jax.numpy as jnp
+
+    from .solvers.embedding import MeshPoints, field
+
+    d = field(b, MeshPoints(result.f_triangles, result.f_barycentric))
+    if among is not None:
+        d = jnp.where(jnp.asarray(among)[None, :], d, jnp.inf)
+    return np.asarray(jnp.argmin(d, axis=1))
+
+
 def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", "shape b: images f(samples)")):
     """Full correspondence as in the paper's Fig. 13: the Voronoi cells of a's samples and the
     cells of their images on b, in matching colours.  ``a``, ``b`` are ``Shape``s; ``result``
     a ``GHResult`` of ``gromov_hausdorff(a, b)``.  Returns the two axes."""
-    import jax.numpy as jnp
-
     from .geometry.sampling import voronoi_cells
-    from .solvers.embedding import MeshPoints, field
 
     plt = _pyplot()
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(11, 5.5))
-    n = result.samples_a.shape[0]
-    colors = _cell_colors(n)
+    colors = _cell_colors(result.samples_a.shape[0])
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
-    pts = MeshPoints(result.f_triangles, result.f_barycentric)
-    cells_b = jnp.argmin(field(b, pts), axis=1)
     _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
-    _draw_cells(axes[1], b.vertices, b.faces, cells_b, colors, result.f_points, titles[1])
+    _draw_cells(axes[1], b.vertices, b.faces, _image_cells(b, result), colors, result.f_points, titles[1])
     return axes
 
 
@@ -125,10 +133,7 @@ def plot_partial(a, b, result, *, fig=None):
     partial correspondence on both shapes (Fig. 14): a's part cells and the cells of their
     images f on b in matching colours, b's samples outside its part in grey.  ``a``, ``b``
     are ``Shape``s in the units ``result`` (a ``ParetoResult``) was computed in.  Returns the figure."""
-    import jax.numpy as jnp
-
     from .geometry.sampling import voronoi_cells
-    from .solvers.embedding import MeshPoints, field
 
     plt = _pyplot()
     if fig is None:
@@ -141,18 +146,13 @@ def plot_partial(a, b, result, *, fig=None):
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
     # On b: each vertex takes the colour of the nearest image f(s_i) of a part sample of a,
     # where b's own nearest sample is in b's part (grey elsewhere).
-    images = field(b, MeshPoints(result.f_triangles, result.f_barycentric))
-    images = jnp.where(jnp.asarray(part_a)[None, :], images, jnp.inf)
-    cells_b = np.asarray(jnp.argmin(images, axis=1))
-    b_in_part = part_b[np.asarray(voronoi_cells(b.geodesics, result.samples_b))]
+    cells_b = _image_cells(b, result, part_a)
+    b_outside = ~part_b[np.asarray(voronoi_cells(b.geodesics, result.samples_b))]
     k = int(result.index)
     lam = float(np.asarray(result.partialities)[k])
     _draw_cells(axes[1], a.vertices, a.faces, cells_a, colors, result.points_a, f"a: crisp part (m ≥ {result.delta:g}), {part_a.sum()}/{n} samples", part_a)
-    # b's faces outside its part are drawn grey through an extra "hidden" label.
-    labels_b = np.where(b_in_part, cells_b, n)
-    colors_b = np.vstack([colors, [[0.88, 0.88, 0.88]]])
-    shown_b = np.append(part_a, False)
-    _draw_cells(axes[2], b.vertices, b.faces, labels_b, colors_b, np.vstack([result.f_points, [[np.nan, np.nan]]]), f"b: part ({part_b.sum()}/{part_b.size}) and images f, λ = {lam:.2f}", shown_b)
+    title_b = f"b: part ({part_b.sum()}/{part_b.size}) and images f, λ = {lam:.2f}"
+    _draw_cells(axes[2], b.vertices, b.faces, cells_b, colors, result.f_points, title_b, part_a, grey_vertices=b_outside)
     return fig
 
 

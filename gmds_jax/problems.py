@@ -12,6 +12,7 @@ vertices are masked out of every search).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -19,7 +20,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .geometry.mesh import Shape
 from .geometry.sampling import farthest_point_sampling, voronoi_areas
 
-__all__ = ["Sampled", "sampled", "pad_sampled", "bucket_size"]
+__all__ = ["Sampled", "sampled", "pad_sampled", "bucket_size", "stack"]
 
 
 class Sampled(eqx.Module):
@@ -139,3 +140,8 @@ def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sa
         area=x.area,
         diameter=x.diameter,
     )
+
+
+def stack(xs):
+    """PyTrees of equal shapes (e.g. ``Sampled`` padded alike) stacked along a new axis 0."""
+    return jax.tree.map(lambda *a: jnp.stack(a), *xs)

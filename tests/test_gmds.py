@@ -86,6 +86,40 @@ def test_sweeps_never_increase_the_stress_and_points_stay_on_the_mesh(pair):
     assert len(faces_seen) > 2 * n  # points hopped between faces
 
 
+def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
+    """The out-of-part term of the partial problem: a per-vertex field interpolated at the
+    points, with a target, enters the block QP and the hop test; the total stress (pair terms
+    plus the field term) still never increases, and the field term pulls points to its target."""
+    _, _, (A, B) = pair
+    n = A.n_samples
+    DA = A.sample_geodesics()
+    rng = np.random.default_rng(1)
+    f = place_at_vertices(B, B.samples[rng.permutation(n)])
+    field_values = jnp.asarray(rng.uniform(0, 1, B.vertices.shape[0]), DA.dtype)
+    w = np.ones((n, n)) - np.eye(n)
+    w_field = float(np.sum(w) / n) * float(B.diameter) ** 2  # comparable to a row of pair terms
+    targets = jnp.concatenate([DA, jnp.zeros((n, 1)), jnp.ones((n, 1))], 1)
+
+    def run(f, w_f):
+        weights = jnp.concatenate([jnp.asarray(w, DA.dtype), jnp.zeros((n, 1)), jnp.full((n, 1), w_f, DA.dtype)], 1)
+        return sweep(f, B, B.samples[:1], targets, weights, 1, vertex_field=field_values[:, None])
+
+    run = jax.jit(run)
+
+    def total(f):
+        # Each pair once (½ of the symmetric sum) plus the field term: what every block step lowers.
+        return 0.5 * _stress(B, f, DA, w) + w_field * float(jnp.sum((gh.interpolate(field_values, B, f) - 1.0) ** 2))
+
+    values, free = [total(f)], f
+    for _ in range(5):
+        f, free = run(f, w_field), run(free, 0.0)
+        values.append(total(f))
+    assert all(b <= a * (1 + 1e-5) for a, b in zip(values, values[1:])), values
+    # The same sweeps without the field term end where the field is lower.
+    pulled, unpulled = (float(jnp.mean(gh.interpolate(field_values, B, x))) for x in (f, free))
+    assert pulled > unpulled + 0.05, (pulled, unpulled)
+
+
 def test_discrete_initialisation_maps_a_shape_onto_itself(pair):
     from gmds_jax.solvers.init import best_discrete_maps
 

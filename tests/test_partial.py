@@ -51,10 +51,11 @@ def test_extra_part_is_cut_off(shapes, bar_result):
     assert on_bar.sum() >= 3
     assert m_b[on_bar].mean() <= 0.3 and m_b[~on_bar].mean() >= 0.7
     assert np.asarray(r.membership_a).mean() >= 0.7
-    # The crisp parts and the partial correspondence (eq. 24) follow the memberships.
+    # The partial correspondence (eq. 23-24): a's part maps into b's body, never up the bar.
     pa, fa, pb, gb = r.partial_correspondence()
-    assert len(pa) == int(r.part_a.sum()) and fa.shape == pa.shape and len(pb) == int(r.part_b.sum())
-    assert not np.any(np.asarray(r.part_b)[on_bar] & (m_b[on_bar] < r.delta))
+    assert len(pa) == int(r.part_a.sum()) >= 45 and fa.shape == pa.shape and len(pb) == int(r.part_b.sum())
+    bar_top = float(np.min(np.asarray(b.vertices)[:, 1]))  # y grows downwards
+    assert np.all(fa[:, 1] >= bar_row - 0.1 * (bar_row - bar_top))  # none beyond the bar's foot
 
 
 def test_salukwadze_smaller_than_against_unrelated_shape(shapes, bar_result):
@@ -103,8 +104,9 @@ def test_bad_input(shapes):
 def test_delta_changes_the_crisp_parts_only(shapes, bar_result):
     a, b, _, _ = shapes
     r = dataclasses.replace(bar_result, delta=0.9)
-    assert int(r.part_b.sum()) <= int(bar_result.part_b.sum())
-    np.testing.assert_array_equal(np.asarray(r.membership_b), np.asarray(bar_result.membership_b))
+    np.testing.assert_array_equal(np.asarray(r.part_b), np.asarray(bar_result.membership_b) >= 0.9)
+    np.testing.assert_array_equal(np.asarray(bar_result.part_b), np.asarray(bar_result.membership_b) >= 0.5)
+    assert len(r.partial_correspondence()[2]) == int(r.part_b.sum())
 
 
 def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shapes):

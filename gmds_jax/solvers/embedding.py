@@ -94,13 +94,11 @@ def simplex_qp(H, h):
     return cands[k], costs[k]
 
 
-def _coefficients(X: Sampled, vids, pts: MeshPoints, other_vertices, vertex_field):
-    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n), then to
-    the fixed vertices ``other_vertices`` (m), then the values ``vertex_field`` (V, E) at
-    ``vids``: the linear coefficients of the terms (a term's value at a point is bᵀC)."""
-    to_pts = vertex_to_points(X.geodesics, X.faces, vids, pts)
-    to_fixed = X.geodesics[vids[:, None], other_vertices[None, :]]
-    return jnp.concatenate([to_pts, to_fixed, vertex_field[vids]], axis=1)
+def _coefficients(X: Sampled, vids, pts: MeshPoints, fixed_rows):
+    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n), then the
+    rows ``fixed_rows`` (V, m + E) at ``vids`` (distances to the fixed vertices, then the
+    vertex fields): the linear coefficients of the terms (a term's value at a point is bᵀC)."""
+    return jnp.concatenate([vertex_to_points(X.geodesics, X.faces, vids, pts), fixed_rows[vids]], axis=1)
 
 
 def field(X, pts: MeshPoints):
@@ -109,12 +107,12 @@ def field(X, pts: MeshPoints):
     return jnp.einsum("nc,ncv->vn", pts.bary, X.geodesics[X.faces[pts.faces]])
 
 
-def _block_step(i, pts: MeshPoints, X: Sampled, fixed_vertices, vertex_field, targets, weights) -> MeshPoints:
+def _block_step(i, pts: MeshPoints, X: Sampled, fixed_rows, targets, weights) -> MeshPoints:
     """Point i's exact QP in its face (eq. 32-33), the others fixed.  Point i's quadratic has
     the coefficients C (3, R): distances from the face's vertices to the other points and the
     fixed vertices."""
     verts = X.faces[pts.faces[i]]
-    C = _coefficients(X, verts, pts, fixed_vertices, vertex_field)
+    C = _coefficients(X, verts, pts, fixed_rows)
     e, w = targets[i], weights[i]
     H = (C * w) @ C.T
     h = C @ (w * e)
@@ -192,11 +190,10 @@ def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweep
     points = jnp.arange(n)
     if vertex_field is None:
         vertex_field = jnp.zeros((X.vertices.shape[0], 0), X.geodesics.dtype)
-    args = (X, fixed_vertices, vertex_field, targets, weights)
     fixed_rows = jnp.concatenate([X.geodesics[:, fixed_vertices], vertex_field], 1)  # (V, m + E), fixed
 
     def one_sweep(_, pts):
-        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, *args), pts)
+        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, X, fixed_rows, targets, weights), pts)
         # The hop tests read one table of vertex-to-point distances (contiguous rows of D,
         # computed once per sweep) instead of scattered lookups per point.
         table = field(X, pts)

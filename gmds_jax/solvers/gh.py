@@ -23,7 +23,7 @@ from .embedding import MeshPoints, place_at_vertices, point_to_point, sweep, ver
 from .embedding import field as vertex_field
 from .init import best_discrete_maps
 
-__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "levels_for"]
+__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +114,15 @@ def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
     return 0.5 * total(r_f, jnp.outer(mu, mu)) + 0.5 * total(r_g, jnp.outer(nu, nu)) + total(r_m, jnp.outer(mu, nu))
 
 
-def _max_distortion(r_f, r_g, r_m):
-    return jnp.maximum(jnp.maximum(jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g))), jnp.max(jnp.abs(r_m)))
+def _max_distortion(r_f, r_g, r_m, outs=()):
+    """The largest |term| over the three residual families and the out-of-part terms ``outs``."""
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(r)) for r in (r_f, r_g, r_m, *outs)]))
+
+
+def keep_better(best, candidate):
+    """``candidate`` where its score (last element) is lower than ``best``'s, else ``best``."""
+    better = candidate[-1] < best[-1]
+    return jax.tree.map(lambda new, old: jnp.where(better, new, old), candidate, best)
 
 
 def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str = "l2", p: float = 2.0, eps: float = 1.0):
@@ -174,7 +181,7 @@ def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions, outs=()):
     """What the solver minimises: the max distortion for L∞, the stress otherwise (with the
     out-of-part terms ``outs`` of the partial problem, if any)."""
     if opts.loss == "linf":
-        return jnp.max(jnp.stack([_max_distortion(r_f, r_g, r_m), *(jnp.max(o) for o in outs)]))
+        return _max_distortion(r_f, r_g, r_m, outs)
     stress = _stress(r_f, r_g, r_m, mu, nu, opts.loss, opts.p, opts.eps)
     for o, w in zip(outs, (mu, nu)):
         stress = stress + jnp.sum(_out_weights(w) * rho(o, opts.loss, p=opts.p, eps=opts.eps))
@@ -197,48 +204,39 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
     schedule = jnp.asarray(LINF_SCHEDULE, DA.dtype)
     eye_n = 1 - jnp.eye(mu.shape[0], dtype=DA.dtype)
     eye_m = 1 - jnp.eye(nu.shape[0], dtype=DA.dtype)
-    if parts is None:
-        m_a, m_b = jnp.ones_like(mu), jnp.ones_like(nu)
-    else:
-        m_a, m_b = parts.m_a, parts.m_b
-
-    def keep_best(best, f, g, score):
-        better = score < best[2]
-        return jax.tree.map(lambda new, old: jnp.where(better, new, old), (f, g, score), best)
 
     def one_round(r, state):
         f, g, best = state
         (r_f, r_g, r_m), outs, d_a_g = fuzzy_terms(A, B, f, g, parts)
-        best = keep_best(best, f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs))
+        best = keep_better(best, (f, g, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs)))
         # One scale for all term families keeps their relative weights (L_p, L∞).
-        scale = jnp.max(jnp.stack([_max_distortion(r_f, r_g, r_m), *(jnp.max(o) for o in outs)]))
+        scale = _max_distortion(r_f, r_g, r_m, outs)
         p = schedule[jnp.minimum(r, len(LINF_SCHEDULE) - 1)] if opts.loss == "linf" else opts.p
 
         def w(res):
             return irls_weights(res, opts.loss, p=p, eps=opts.eps, scale=scale)
 
-        # Weighted residuals m_i m_j r_ij: the least-squares weight of r_ij is (m_i m_j)² w.
-        w_f = jnp.outer(mu, mu) * w(r_f) * eye_n * jnp.outer(m_a, m_a) ** 2
-        w_g = jnp.outer(nu, nu) * w(r_g) * eye_m * jnp.outer(m_b, m_b) ** 2
-        w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m) * jnp.outer(m_a, m_b) ** 2
-        f_targets, f_weights, g_targets, g_weights = [DA, d_a_g], [w_f, w_m], [DB], [w_g, w_m.T]
+        w_f = jnp.outer(mu, mu) * w(r_f) * eye_n
+        w_g = jnp.outer(nu, nu) * w(r_g) * eye_m
+        w_m = opts.mixed_weight * jnp.outer(mu, nu) * w(r_m)
+        f_extra = g_extra = ()  # the out-of-part columns: (target, weight) (n, 1), (m, 1)
         f_field = g_field = None
-        if parts is not None:  # D m (1 − b·field): target 1 for the interpolated field
-            f_targets.append(jnp.ones_like(mu)[:, None])
-            f_weights.append((_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None])
-            g_weights.append((_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None])
-            f_field, g_field = parts.field_b[:, None], parts.field_a[:, None]
-        f = sweep(f, B, B.samples, jnp.concatenate(f_targets, 1), jnp.concatenate(f_weights, 1), opts.sweeps, f_field)
-        d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)
-        g_targets.append(d_b_f)
         if parts is not None:
-            g_targets.append(jnp.ones_like(nu)[:, None])
-        g = sweep(g, A, A.samples, jnp.concatenate(g_targets, 1), jnp.concatenate(g_weights, 1), opts.sweeps, g_field)
+            # Weighted residuals m_i m_j r_ij: the least-squares weight of r_ij is (m_i m_j)² w;
+            # D m (1 − b·field) is a column of target 1 on the interpolated membership field.
+            m_a, m_b = parts.m_a, parts.m_b
+            w_f, w_g, w_m = w_f * jnp.outer(m_a, m_a) ** 2, w_g * jnp.outer(m_b, m_b) ** 2, w_m * jnp.outer(m_a, m_b) ** 2
+            f_extra = (jnp.ones_like(mu)[:, None], (_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None])
+            g_extra = (jnp.ones_like(nu)[:, None], (_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None])
+            f_field, g_field = parts.field_b[:, None], parts.field_a[:, None]
+        f = sweep(f, B, B.samples, jnp.concatenate([DA, d_a_g, *f_extra[:1]], 1), jnp.concatenate([w_f, w_m, *f_extra[1:]], 1), opts.sweeps, f_field)
+        d_b_f = vertex_to_points(B.geodesics, B.faces, B.samples, f)
+        g = sweep(g, A, A.samples, jnp.concatenate([DB, d_b_f, *g_extra[:1]], 1), jnp.concatenate([w_g, w_m.T, *g_extra[1:]], 1), opts.sweeps, g_field)
         return f, g, best
 
     start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
     f, g, best = jax.lax.fori_loop(0, rounds, one_round, (f, g, start))
-    return keep_best(best, f, g, _score(A, B, f, g, opts, parts))
+    return keep_better(best, (f, g, _score(A, B, f, g, opts, parts)))
 
 
 def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> MeshPoints:

@@ -24,11 +24,11 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from ..problems import Sampled, pad_sampled
+from ..problems import Sampled, pad_sampled, stack
 from .embedding import MeshPoints, field, place_at_vertices
-from .gh import GMDSOptions, Parts, _irls, fuzzy_terms, interpolate, membership_terms, solve_gh
+from .gh import GMDSOptions, Parts, _irls, _max_distortion, fuzzy_terms, interpolate, keep_better, membership_terms, solve_gh
 
-__all__ = ["PartialOptions", "ParetoSolution", "solve_partial", "solve_partial_both", "fuzzy_distortion", "nearest_sample", "project_partiality"]
+__all__ = ["PartialOptions", "ParetoSolution", "solve_partial", "solve_partial_both", "salukwadze_scores", "fuzzy_distortion", "nearest_sample", "project_partiality"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,11 +77,19 @@ def _parts(m_a, m_b, near_a, near_b, D) -> Parts:
     return Parts(m_a, m_b, m_a[near_a], m_b[near_b], D)
 
 
-def fuzzy_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts):
-    """½ max of the five term families of eq. 19/43 (the fuzzy GH distortion of the maps)."""
-    (r_f, r_g, r_m), outs, _ = fuzzy_terms(A, B, f, g, parts)
-    terms = [jnp.max(jnp.abs(r)) for r in (r_f, r_g, r_m)] + [jnp.max(o) for o in outs]
-    return 0.5 * jnp.max(jnp.stack(terms))
+def fuzzy_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts, residuals=None):
+    """½ max of the five term families of eq. 19/43 (the fuzzy GH distortion of the maps);
+    ``residuals``: the maps' plain residuals (r_f, r_g, r_m), if already computed."""
+    if residuals is None:
+        residuals = fuzzy_terms(A, B, f, g, None)[0]
+    weighted, outs = membership_terms(residuals, A, B, f, g, parts)
+    return 0.5 * _max_distortion(*weighted, outs)
+
+
+def salukwadze_scores(sol: ParetoSolution, A: Sampled, B: Sampled):
+    """(L,) α ε + β λ at each frontier point (eq. 14, α = 1/max diameter, β = 1/total area: the
+    partialities are already fractions of the total area); d_S is their minimum."""
+    return sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities
 
 
 def project_partiality(y, weights, floor):
@@ -101,16 +109,16 @@ def project_partiality(y, weights, floor):
     return jnp.where(weights @ m >= floor, m, jnp.clip(y + tau + 1e-5, 0.0, 1.0))
 
 
-def _membership_step(A, B, f, g, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions):
-    """Memberships for eq. 42 with the maps fixed: projected descent (in the partiality
-    metric, where the projection onto the box and the partiality constraint is a uniform
-    shift) on a smooth L_p max of the terms, with normalised, geometrically shrinking steps
-    (from ``membership_step`` to 1 % of it); the iterate with the lowest exact max is kept."""
+def _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions):
+    """Memberships for eq. 42 with the maps fixed (their plain ``residuals`` given): projected
+    descent (in the partiality metric, where the projection onto the box and the partiality
+    constraint is a uniform shift) on a smooth L_p max of the terms, with normalised,
+    geometrically shrinking steps (from ``membership_step`` to 1 % of it); the iterate with
+    the lowest exact max is kept."""
     n = m_a.shape[0]
     p = jnp.asarray(popts.membership_p, m_a.dtype)
     mu, nu = A.measure, B.measure
     family_weights = (jnp.outer(mu, mu), jnp.outer(nu, nu), jnp.outer(mu, nu), mu, nu)  # each sums to 1
-    residuals, _, _ = fuzzy_terms(A, B, f, g, None)  # the maps are fixed: residuals once
 
     def terms(x):
         weighted, outs = membership_terms(residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D))
@@ -141,12 +149,13 @@ def _membership_step(A, B, f, g, m_a, m_b, near_a, near_b, D, weights, floor, po
     return x[:n], x[n:]
 
 
-def _peel(A, B, f, g, weights, lam):
-    """Crisp parts by greedy peeling with the maps fixed (a discrete start for eq. 42): while
-    the partiality budget λ allows, drop the sample of the worst remaining pair term that has
-    the larger μ-weighted sum of residuals to the remaining samples.  Returns (m_a, m_b) ∈ {0, 1}."""
-    n = A.n_samples
-    (r_f, r_g, r_m), _, _ = fuzzy_terms(A, B, f, g, None)
+def _peel(residuals, weights, lam):
+    """Crisp parts by greedy peeling with the maps fixed (a discrete start for eq. 42; their
+    plain ``residuals`` r_f (n, n), r_g, r_m given): while the partiality budget λ allows, drop
+    the sample of the worst remaining pair term that has the larger μ-weighted sum of
+    residuals to the remaining samples.  Returns (m_a, m_b) ∈ {0, 1}."""
+    r_f, r_g, r_m = residuals
+    n = r_f.shape[0]
     C = jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])  # (n+m, n+m)
 
     def drop(_, carry):
@@ -199,50 +208,51 @@ def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptio
     def parts(m_a, m_b):
         return _parts(m_a, m_b, near_a, near_b, D)
 
-    def evaluate(f, g, m_a, m_b):
-        return fuzzy_distortion(A, B, f, g, parts(m_a, m_b))
+    def candidate(f, g, m_a, m_b):
+        """(f, g, m_a, m_b, the maps' plain residuals, ε)."""
+        residuals = fuzzy_terms(A, B, f, g, None)[0]
+        return f, g, m_a, m_b, residuals, fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
 
     def _fresh(P):
         sol = solve_gh(A, B, opts, P)
         return sol.f, sol.g
 
-    def keep_best(best, candidate):
-        better = candidate[-1] < best[-1]
-        return jax.tree.map(lambda new, old: jnp.where(better, new, old), candidate, best)
-
     def frontier_point(best, lam):
         floor = 1.0 - lam
 
         def alternate(k, carry):
-            (f, g, m_a, m_b, eps), best = carry
+            (f, g, m_a, m_b, _, eps), best = carry
             P = parts(m_a, m_b)
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
             # and, after a peeling (new parts) or when there are no maps yet, fresh.
             fresh_f, fresh_g = jax.lax.cond((k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g))
             warm_f, warm_g, _ = _irls(A, B, _relocate(f, A, B, m_a, P.field_b), _relocate(g, B, A, m_b, P.field_a), opts, opts.rounds, P)
-            state = keep_best((fresh_f, fresh_g, m_a, m_b, evaluate(fresh_f, fresh_g, m_a, m_b)), (warm_f, warm_g, m_a, m_b, evaluate(warm_f, warm_g, m_a, m_b)))
-            best = keep_best(best, state)
-            f, g = state[0], state[1]
+            state = keep_better(candidate(fresh_f, fresh_g, m_a, m_b), candidate(warm_f, warm_g, m_a, m_b))
+            best = keep_better(best, state)
+            f, g, _, _, residuals, _ = state
             # Alternations take turns: greedy crisp peeling (a discrete restart of the parts) and
             # the continuous membership step.
             m_a, m_b = jax.lax.cond(
                 k % 2 == 0,
-                lambda: _peel(A, B, f, g, weights, lam),
-                lambda: _membership_step(A, B, f, g, m_a, m_b, near_a, near_b, D, weights, floor, popts),
+                lambda: _peel(residuals, weights, lam),
+                lambda: _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts),
             )
+            eps = fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
             if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on the exact ε
                 crisp = project_partiality((jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor)
-                use = evaluate(f, g, crisp[:n], crisp[n:]) < evaluate(f, g, m_a, m_b)
-                m_a, m_b = jnp.where(use, crisp[:n], m_a), jnp.where(use, crisp[n:], m_b)
-            state = (f, g, m_a, m_b, evaluate(f, g, m_a, m_b))
-            return state, keep_best(best, state)
+                eps_crisp = fuzzy_distortion(A, B, f, g, parts(crisp[:n], crisp[n:]), residuals)
+                use = eps_crisp < eps
+                m_a, m_b, eps = jnp.where(use, crisp[:n], m_a), jnp.where(use, crisp[n:], m_b), jnp.minimum(eps, eps_crisp)
+            state = (f, g, m_a, m_b, residuals, eps)
+            return state, keep_better(best, state)
 
         _, best = jax.lax.fori_loop(0, popts.alternations, alternate, (best, best))
-        f, g, m_a, m_b, eps = best
+        f, g, m_a, m_b, _, eps = best
         return best, (eps, 1.0 - weights @ jnp.concatenate([m_a, m_b]), m_a, m_b, f, g)
 
     # No maps yet: the first alternation's fresh solve provides them (ε = ∞ loses every test).
-    start = (place_at_vertices(B, B.samples), place_at_vertices(A, A.samples), jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype), jnp.asarray(jnp.inf, dtype))
+    f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
+    start = candidate(f0, g0, jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype))[:-1] + (jnp.asarray(jnp.inf, dtype),)
     _, (eps, partiality, m_a, m_b, f, g) = jax.lax.scan(frontier_point, start, lambdas)
     return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g)
 
@@ -254,11 +264,7 @@ def solve_partial_both(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDS
     The frontier stays non-increasing (a pointwise minimum of two non-increasing ones)."""
     size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
     Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
-
-    def stack(x, y):
-        return jax.tree.map(lambda a, b: jnp.stack([a, b]), x, y)
-
-    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(stack(Ap, Bp), stack(Bp, Ap))
+    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(stack([Ap, Bp]), stack([Bp, Ap]))
     ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
     ba = ParetoSolution(ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f)  # seen from (A, B)
     take = ba.epsilons < ab.epsilons  # (L,)
