@@ -22,6 +22,7 @@ import numpy as np
 
 import gmds_jax as gj
 from gmds_jax import datasets
+from gmds_jax._jit import jit
 from gmds_jax.pairwise import _group_padding
 from gmds_jax.problems import stack as stack_trees
 from gmds_jax.solvers.embedding import points_xy
@@ -45,7 +46,7 @@ def main(settings: list[str]) -> None:
     for setting in settings or [""]:
         opts = GMDSOptions(**eval(f"dict({setting})"))  # noqa: S307 - command-line options of a benchmark
 
-        @jax.jit
+        @jit
         def batch(ii, jj, opts=opts):
             def one(i, j):
                 A, B = jax.tree.map(lambda x: x[i], stack), jax.tree.map(lambda x: x[j], stack)

@@ -7,9 +7,11 @@ Shapes: the built-in articulated silhouettes (5 classes × 4 poses, seed 0) at `
 unit-area normalised as in ``pairwise_distances``.  The same random pairs are solved by
   * gmds_jax: ``pairwise._gh_chunk`` (jitted, vmapped over ``--batch-size`` pairs; all shapes
     padded to one size, so one compile per (N, batch size)); compiled and warm, median of
-    ``--repeats``;
+    ``--repeats``; one chunk at a time (the main ratio), and also two chunks at a time from
+    two host threads, as ``pairwise_distances`` does on a multi-core CPU ("2 threads");
   * POT: ``ot.gromov.gromov_wasserstein`` (square loss) looped over the pairs, on the same
-    N-sample geodesic matrices with the Voronoi measures as weights; median of ``--repeats``.
+    N-sample geodesic matrices with the Voronoi measures as weights; median of ``--repeats``
+    (one pair at a time, as POT offers it).
 Quality, on the same objective: the GH distortion ½·max{dis f, dis g, dis(f, g)}.  gmds_jax
 reports it for its maps (points anywhere on the meshes, interpolated distances); POT's
 coupling T is turned into maps f = argmax of each row, g = argmax of each column (sample to
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -43,7 +46,7 @@ def padded_stack(prepared):
     return stack_trees(padded)
 
 
-def gmds_runner(stack, ia, ib, batch, opts):
+def gmds_runner(stack, ia, ib, batch, opts, threads=1):
     chunks = []
     for k in range(0, len(ia), batch):
         a, b = ia[k : k + batch], ib[k : k + batch]
@@ -53,9 +56,15 @@ def gmds_runner(stack, ia, ib, batch, opts):
             b = np.concatenate([b, np.full(batch - n, b[-1])])
         chunks.append((n, jnp.asarray(a), jnp.asarray(b)))
 
+    def solve(chunk):
+        n, a, b = chunk
+        return np.asarray(_gh_chunk(stack, stack, a, b, opts))[:n]
+
     def run():
-        out = [_gh_chunk(stack, stack, a, b, opts) for _, a, b in chunks]
-        return np.concatenate([np.asarray(o)[:n] for (n, _, _), o in zip(chunks, out)])
+        if threads == 1:
+            return np.concatenate([solve(c) for c in chunks])
+        with ThreadPoolExecutor(max_workers=threads) as pool:  # as pairwise_distances(threads=...)
+            return np.concatenate(list(pool.map(solve, chunks)))
 
     return run
 
@@ -112,6 +121,8 @@ def main():
         d_gmds = run()
         t_first = time.perf_counter() - t0
         t_gmds = median_time(run, args.repeats, warmup=False)
+        run2 = gmds_runner(stack, ia, ib, min(args.batch_size, P), opts, threads=2)
+        t_gmds2 = median_time(run2, args.repeats, warmup=True)
         Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
         ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
         prun = pot_runner(Cs, ps, ia, ib)
@@ -119,18 +130,18 @@ def main():
         t_pot = median_time(prun, args.repeats, warmup=False)
         d_pot = np.array([discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0)) for (T, _), i, j in zip(pot, ia, ib)])
         best = np.minimum(d_gmds, d_pot)
-        results.append(dict(N=N, P=P, t_gmds=t_gmds, t_first=t_first, t_pot=t_pot, d_gmds=d_gmds, d_pot=d_pot,
+        results.append(dict(N=N, P=P, t_gmds=t_gmds, t_gmds2=t_gmds2, t_first=t_first, t_pot=t_pot, d_gmds=d_gmds, d_pot=d_pot,
                             ok_gmds=np.mean(d_gmds <= 1.05 * best), ok_pot=np.mean(d_pot <= 1.05 * best),
                             gw=np.array([g for _, g in pot])))
         print(f"  N={N}: {P} pairs done (first GMDS call incl. compile {t_first:.1f} s)", flush=True)
 
     print("\n### Throughput and quality (GH distortion ½·max dis, lower is better)\n")
-    print("| N | pairs | GMDS pairs/s | POT GW pairs/s | ratio GMDS ÷ POT | GMDS ms/pair | POT ms/pair "
+    print("| N | pairs | GMDS pairs/s | POT GW pairs/s | ratio GMDS ÷ POT | ratio, GMDS 2 threads | GMDS ms/pair | POT ms/pair "
           "| GMDS compile s | median GH GMDS | median GH POT-map | GMDS within 5 % | POT within 5 % | GMDS < POT |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         g, p = r["P"] / r["t_gmds"], r["P"] / r["t_pot"]
-        print(f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
+        print(f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {r['t_pot'] / r['t_gmds2']:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
               f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {np.median(r['d_gmds']):.4f} | "
               f"{np.median(r['d_pot']):.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
               f"{100 * np.mean(r['d_gmds'] < r['d_pot']):.0f} % |")

@@ -222,7 +222,7 @@ def _cmd_matrix(args) -> int:
     t0 = time.perf_counter()
     shapes = [_load(p, args) for p in tqdm(paths, desc="loading shapes", unit="shape")]
     D = gj.pairwise_distances(
-        shapes, kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, loss=args.loss
+        shapes, kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, threads=args.threads, loss=args.loss
     )
     names = [os.path.basename(p) for p in paths]
     names_path = _save_matrix(D, names, args.out)
@@ -371,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
     p.add_argument("--batch-size", type=int, default=16, help="pairs per vmapped chunk (default 16)")
+    p.add_argument("--threads", type=int, default=None, help="chunks solved at once (default: 2 on a multi-core CPU, else 1)")
     _add_mesh_options(p)
     _add_gh_options(p)
     p.set_defaults(func=_cmd_matrix)

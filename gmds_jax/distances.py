@@ -9,7 +9,6 @@ invariant (``pairwise_distances`` normalises to unit area by default).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 
 import equinox as eqx
@@ -18,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._jit import jit
 from .geometry.mesh import Shape
 from .losses import check_loss
 from .problems import Sampled, bucket_size, pad_sampled, sampled
@@ -34,9 +34,9 @@ __all__ = [
 #: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
 DEFAULT_LAMBDAS = tuple(np.round(np.linspace(0.0, 0.4, 9), 3))
 
-VERTEX_BUCKET = 256
-FACE_BUCKET = 512
-FAN_BUCKET = 4
+VERTEX_BUCKET = 64
+FACE_BUCKET = 128
+FAN_BUCKET = 2
 
 
 class GHResult(eqx.Module):
@@ -144,7 +144,7 @@ def fingerprint(x: Sampled) -> str:
     return h.hexdigest()
 
 
-@functools.partial(jax.jit, static_argnames=("opts",))
+@jit(static_argnames=("opts",))
 def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:
     sol: GHSolution = solve_gh(A, B, opts)
     return GHResult(
@@ -180,13 +180,13 @@ def _in_canonical_order(A: Sampled, B: Sampled, solve):
     return solve(A, B)
 
 
-@functools.partial(jax.jit, static_argnames=("dim", "n_iter"))
+@jit(static_argnames=("dim", "n_iter"))
 def canonical_form(D, dim: int = 2, n_iter: int = 300):
     """(n, dim) canonical form of sample geodesics D (n, n) by SMACOF, and its normalised stress."""
     return smacof(D, dim, n_iter)
 
 
-_rigid_hausdorff = jax.jit(rigid_hausdorff)
+_rigid_hausdorff = jit(rigid_hausdorff)
 
 
 def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> float:
@@ -302,7 +302,7 @@ def check_lambdas(lambdas) -> np.ndarray:
     return np.unique(lam)
 
 
-@functools.partial(jax.jit, static_argnames=("opts", "popts"))
+@jit(static_argnames=("opts", "popts"))
 def _solve_partial_result(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions):
     sol = solve_partial_both(A, B, lambdas, opts, popts)
     score = salukwadze_scores(sol, A, B)

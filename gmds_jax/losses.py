@@ -57,7 +57,10 @@ def irls_weights(r, loss: str, *, p=2.0, eps: float = 1.0, scale=None):
         rel = a / jnp.maximum(s, jnp.finfo(a.dtype).tiny)
         # p < 2 makes w blow up at r = 0: floor |r| at 1e-3 of the scale (a smoothed L_p).
         rel = jnp.maximum(rel, 1e-3) if loss == "lp" else rel
-        return rel ** (jnp.asarray(p, a.dtype) - 2)
+        # rel^(p−2) as exp((p−2) log rel): several times faster than a traced pow on a CPU;
+        # rel = 0 gives 0 (p > 2) or 1 (p = 2), as the power does.
+        q = jnp.asarray(p, a.dtype) - 2
+        return jnp.where(rel > 0, jnp.exp(q * jnp.log(jnp.where(rel > 0, rel, 1.0))), (q == 0).astype(a.dtype))
     if loss == "huber":
         return jnp.where(a <= eps, 1.0 / (2 * eps), 1.0 / (2 * jnp.maximum(a, eps)))
     if loss == "geman_mcclure":

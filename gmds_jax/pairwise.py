@@ -9,12 +9,15 @@ upper triangle of pairs is solved in vmapped chunks, each pair in the same canon
 
 from __future__ import annotations
 
-import functools
+import os
+from concurrent.futures import ThreadPoolExecutor, as_completed
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._jit import jit
 from .distances import DEFAULT_LAMBDAS, _bucketed, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
 from .problems import Sampled, pad_sampled, stack
 from .solvers.gh import GMDSOptions, solve_gh
@@ -43,7 +46,7 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("opts", "popts"))
+@jit(static_argnames=("opts", "popts"))
 def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None):
     """Distances of the pairs (stack_a[ia], stack_b[ib]): d_GH, or with ``popts`` the
     Salukwadze distance of the frontier at ``lambdas``."""
@@ -58,7 +61,7 @@ def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, pop
     return jax.vmap(one)(ia, ib)
 
 
-@jax.jit
+@jit
 def _cf_chunk(forms, ia, ib):
     return jax.vmap(lambda i, j: rigid_hausdorff(forms[i], forms[j]))(ia, ib)
 
@@ -107,6 +110,7 @@ def pairwise_distances(
     n_samples: int = 50,
     normalize: str = "area",
     batch_size: int = 16,
+    threads: int | None = None,
     progress: bool = True,
     loss: str = "linf",
     **options,
@@ -120,6 +124,10 @@ def pairwise_distances(
       normalize: "area" (default) rescales every shape to unit area first, so that shapes from
         images of different resolutions compare; "none" keeps the input units.
       batch_size: pairs per vmapped chunk (memory grows with it: two V×V matrices per pair).
+      threads: chunks solved at once from host threads (default: 2 on a CPU with at least
+        two cores, else 1).  XLA runs most of GMDS's small operations on one core, so two
+        chunks at a time use a second core (about 1.3× the pairs per second on 2 cores);
+        memory grows with it.
       progress: show a tqdm progress bar.
       loss, **options: as in ``gromov_hausdorff``; for "partial" also ``lambdas``,
         ``alternations`` and ``crispness`` as in ``partial_similarity``.
@@ -132,6 +140,10 @@ def pairwise_distances(
         raise ValueError(f"need at least two shapes, got {K}")
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    if threads is None:
+        threads = 2 if jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
     lambdas, popts = None, None
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
@@ -159,14 +171,24 @@ def pairwise_distances(
         position = np.zeros(K, int)
         for g in np.unique(group):
             position[group == g] = np.arange(np.sum(group == g))
+        jobs = []  # (rows, columns, stack a, stack b, indices a, indices b) per chunk
         for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
             sel = (group[first] == ga) & (group[second] == gb)
             src_a, src_b = first[sel], second[sel]
             # No bigger chunks than there are pairs (small jobs compute no padding pairs).
             for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
-                d = _gh_chunk(stacks[ga], stacks[gb], a, b, opts, popts, lambdas)
-                D[src_a[k : k + n], src_b[k : k + n]] = np.asarray(d)[:n]
-                bar.update(n)
+                jobs.append((src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
+
+        def solve(job):
+            rows, cols, stack_a, stack_b, a, b = job
+            return np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            futures = {pool.submit(solve, job): job for job in jobs}
+            for future in as_completed(futures):
+                rows, cols = futures[future][:2]
+                D[rows, cols] = future.result()
+                bar.update(len(rows))
     bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
     if not np.all(np.isfinite(D)):

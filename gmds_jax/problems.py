@@ -111,9 +111,12 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     )
 
 
-def bucket_size(n: int, step: int) -> int:
-    """``n`` rounded up to a multiple of ``step``."""
-    return -(-int(n) // step) * step
+def bucket_size(n: int, step: int, per_octave: int = 8) -> int:
+    """``n`` rounded up to a multiple of max(``step``, 2^⌊log₂ n⌋ / ``per_octave``): a few
+    sizes per doubling, so padding adds at most 1/``per_octave`` (plus ``step``) to the work."""
+    n = int(n)
+    unit = max(int(step), (1 << max(n.bit_length() - 1, 0)) // per_octave)
+    return -(-n // unit) * unit
 
 
 def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sampled:

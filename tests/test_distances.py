@@ -92,6 +92,11 @@ def test_pairwise_matrix_is_symmetric_and_matches_single_calls(quads, antlers):
     assert D[0, 2] < D[0, 1] and D[0, 2] < D[1, 2]  # same class is closer
     # normalisation: the unit-area matrix is that of the shapes divided by sqrt(area)
     assert np.isclose(float(prepared[0].area), 1.0, rtol=1e-5)
+    # chunks solved two at a time from threads give exactly the one-at-a-time matrix
+    D1 = gj.pairwise_distances(shapes, progress=False, batch_size=2, threads=1)
+    D2 = gj.pairwise_distances(shapes, progress=False, batch_size=2, threads=2)
+    assert np.array_equal(D1, D2)
+    np.testing.assert_allclose(D1, D, rtol=1e-4)
 
 
 def test_canonical_forms_distance(quads, antlers):
@@ -169,6 +174,8 @@ def test_bad_input():
         gj.pairwise_distances([small, big], kind="frontier")
     with pytest.raises(ValueError, match="at least two"):
         gj.pairwise_distances([small])
+    with pytest.raises(ValueError, match="threads must be"):
+        gj.pairwise_distances([small, big], threads=0)
     with pytest.raises(ValueError, match="dim=2"):
         gj.canonical_forms_distance(small, big, dim=3, n_samples=20)
     # Very different sizes are fine (documented): a finite distance, large relative to the small one.

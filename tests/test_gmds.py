@@ -158,7 +158,7 @@ def test_vmap_over_pairs_equals_one_by_one(pair):
     stack_b = jax.tree.map(lambda a, b: jnp.stack([a, b]), Bp, Ap)
     batched = jax.jit(jax.vmap(lambda a, b: gh.solve_gh(a, b, opts).distance))(stack_a, stack_b)
     one = jax.jit(gh.solve_gh, static_argnames="opts")
-    assert float(batched[0]) == pytest.approx(float(one(A, B, opts).distance), rel=1e-5)
+    assert float(batched[0]) == pytest.approx(float(one(A, B, opts).distance), rel=1e-4)  # float32 sums in another order
     assert float(batched[1]) == pytest.approx(0.0, abs=1e-4)
 
 

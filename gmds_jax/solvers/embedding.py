@@ -34,18 +34,18 @@ class MeshPoints(eqx.Module):
 def vertex_to_points(D, faces, vids, pts: MeshPoints):
     """(K, n) interpolated distances (eq. 29) from mesh vertices ``vids`` (K,) to ``pts``."""
     blocks = D[vids[:, None, None], faces[pts.faces][None, :, :]]
-    return jnp.einsum("knc,nc->kn", blocks, pts.bary)
+    return jnp.sum(blocks * pts.bary, axis=-1)
 
 
 def point_to_point(D, faces, p: MeshPoints, q: MeshPoints):
     """(n, m) interpolated distances (eq. 30) between two point sets on the same mesh."""
     blocks = D[faces[p.faces][:, None, :, None], faces[q.faces][None, :, None, :]]
-    return jnp.einsum("nc,nmcd,md->nm", p.bary, blocks, q.bary)
+    return jnp.sum(p.bary[:, None, :, None] * blocks * q.bary[None, :, None, :], axis=(2, 3))
 
 
 def points_xy(X: Sampled, pts: MeshPoints):
     """(n, 2) planar positions of mesh points."""
-    return jnp.einsum("nc,ncd->nd", pts.bary, X.vertices[X.faces[pts.faces]])
+    return jnp.sum(pts.bary[:, :, None] * X.vertices[X.faces[pts.faces]], axis=1)
 
 
 def place_at_vertices(X: Sampled, vids) -> MeshPoints:
@@ -56,7 +56,7 @@ def place_at_vertices(X: Sampled, vids) -> MeshPoints:
 
 
 def _quad(H, h, b):
-    return b @ H @ b - 2.0 * (h @ b)
+    return jnp.sum(b[..., :, None] * H * b[..., None, :], axis=(-2, -1)) - 2.0 * jnp.sum(h * b, axis=-1)
 
 
 def simplex_qp(H, h):
@@ -67,55 +67,57 @@ def simplex_qp(H, h):
     of the three edges (which include the vertices).  Edge solutions carry exact zeros, so
     the caller can tell edges and vertices apart.
     """
+    # Written with elementwise products on the 3×3 entries: on a CPU, tiny matrix products
+    # cost far more as library calls than their arithmetic (this runs once per point per sweep).
     dtype = H.dtype
     eye = jnp.eye(3, dtype=dtype)
-    P = jnp.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]], dtype)
-    H2 = P.T @ H @ P
-    g2 = P.T @ (h - H[:, 2])
-    det = H2[0, 0] * H2[1, 1] - H2[0, 1] * H2[1, 0]
-    tr = H2[0, 0] + H2[1, 1]
+    # Interior: b = (u, v, 1 − u − v); the 2×2 system H2 y = g2 in (u, v).
+    h00 = H[0, 0] - 2.0 * H[0, 2] + H[2, 2]
+    h11 = H[1, 1] - 2.0 * H[1, 2] + H[2, 2]
+    h01 = H[0, 1] - H[0, 2] - H[1, 2] + H[2, 2]
+    g0 = h[0] - h[2] - H[0, 2] + H[2, 2]
+    g1 = h[1] - h[2] - H[1, 2] + H[2, 2]
+    det = h00 * h11 - h01 * h01
+    tr = h00 + h11
     regular = det > 1e-10 * tr * tr
     safe = jnp.where(regular, det, 1.0)
-    y = jnp.array([H2[1, 1] * g2[0] - H2[0, 1] * g2[1], H2[0, 0] * g2[1] - H2[1, 0] * g2[0]]) / safe
-    b_in = eye[2] + P @ y
+    u, v = (h11 * g0 - h01 * g1) / safe, (h00 * g1 - h01 * g0) / safe
+    b_in = jnp.stack([u, v, 1.0 - u - v])
     inside = regular & jnp.all(b_in > 0)
-
-    cands, costs = [b_in], [jnp.where(inside, _quad(H, h, b_in), jnp.inf)]
-    for a, c in ((0, 1), (1, 2), (2, 0)):
-        d = eye[a] - eye[c]
-        dHd = d @ H @ d
-        num = h @ d - d @ H[:, c]
-        s = jnp.where(dHd > 1e-12 * (jnp.trace(H) + 1e-30), jnp.clip(num / jnp.where(dHd > 0, dHd, 1.0), 0.0, 1.0), (num > 0).astype(dtype))
-        b = s * eye[a] + (1.0 - s) * eye[c]
-        cands.append(b)
-        costs.append(_quad(H, h, b))
-    cands, costs = jnp.stack(cands), jnp.stack(costs)
+    # Edges e = (a, c) = (0, 1), (1, 2), (2, 0): b = s e_a + (1 − s) e_c, s clamped to [0, 1].
+    diag = jnp.diagonal(H)
+    diag_c = jnp.roll(diag, -1)
+    off = jnp.stack([H[0, 1], H[1, 2], H[2, 0]])
+    dHd = diag + diag_c - 2.0 * off
+    num = h - jnp.roll(h, -1) - off + diag_c
+    s = jnp.where(dHd > 1e-12 * (jnp.sum(diag) + 1e-30), jnp.clip(num / jnp.where(dHd > 0, dHd, 1.0), 0.0, 1.0), (num > 0).astype(dtype))
+    edges = s[:, None] * eye + (1.0 - s)[:, None] * jnp.roll(eye, 1, axis=1)
+    cands = jnp.concatenate([b_in[None], edges])  # (4, 3)
+    costs = _quad(H, h, cands)
+    costs = costs.at[0].set(jnp.where(inside, costs[0], jnp.inf))
     k = jnp.argmin(costs)
     return cands[k], costs[k]
-
-
-def _coefficients(X: Sampled, vids, pts: MeshPoints, fixed_rows):
-    """(K, R) distances from vertices ``vids`` of X to the moving points ``pts`` (n), then the
-    rows ``fixed_rows`` (V, m + E) at ``vids`` (distances to the fixed vertices, then the
-    vertex fields): the linear coefficients of the terms (a term's value at a point is bᵀC)."""
-    return jnp.concatenate([vertex_to_points(X.geodesics, X.faces, vids, pts), fixed_rows[vids]], axis=1)
 
 
 def field(X, pts: MeshPoints):
     """(V, n) interpolated distances (eq. 29) from every vertex of X (anything with ``faces``
     and ``geodesics``) to each point: a barycentric combination of three rows of D."""
-    return jnp.einsum("nc,ncv->vn", pts.bary, X.geodesics[X.faces[pts.faces]])
+    return jnp.sum(pts.bary[:, :, None] * X.geodesics[X.faces[pts.faces]], axis=1).T
 
 
-def _block_step(i, pts: MeshPoints, X: Sampled, fixed_rows, targets, weights) -> MeshPoints:
-    """Point i's exact QP in its face (eq. 32-33), the others fixed.  Point i's quadratic has
-    the coefficients C (3, R): distances from the face's vertices to the other points and the
-    fixed vertices."""
-    verts = X.faces[pts.faces[i]]
-    C = _coefficients(X, verts, pts, fixed_rows)
+def _block_step(i, pts: MeshPoints, corner_distances, corner_rows, targets, weights) -> MeshPoints:
+    """Point i's exact QP in its face (eq. 32-33), the others fixed.
+
+    Point i's quadratic has the coefficients C (3, R): distances from its face's vertices to
+    the other points (interpolated with their current weights from ``corner_distances``
+    (n, 3, n, 3), between the corners of the points' faces) and the fixed columns
+    ``corner_rows`` (n, 3, R − n) (fixed vertices, vertex fields at the corners).
+    """
+    to_points = jnp.sum(corner_distances[i] * pts.bary, axis=-1)  # (3, n)
+    C = jnp.concatenate([to_points, corner_rows[i]], axis=1)
     e, w = targets[i], weights[i]
-    H = (C * w) @ C.T
-    h = C @ (w * e)
+    H = jnp.sum(C[:, None, :] * (C * w)[None, :, :], axis=-1)
+    h = jnp.sum(C * (w * e), axis=-1)
     b_old = pts.bary[i]
     b_new, cost_new = simplex_qp(H, h)
     b = jnp.where(_quad(H, h, b_old) <= cost_new, b_old, b_new)  # monotone even under rounding
@@ -132,7 +134,7 @@ def _hop(i, pts: MeshPoints, X: Sampled, rows, targets, weights):
     directional derivative from the point towards a vertex of that face is negative (the
     descent test of step 13).  Hops leave every point where it is, so all points can hop at
     once, each tested against the others' current positions.  ``rows(vids)`` (K, R) are the
-    coefficients of vertices ``vids`` (as ``_coefficients`` gives them).
+    coefficients of vertices ``vids`` (as in ``_block_step``).
     """
     t = pts.faces[i]
     b = pts.bary[i]
@@ -156,13 +158,12 @@ def _hop(i, pts: MeshPoints, X: Sampled, rows, targets, weights):
     C = rows(verts)  # (3, R)
     Cu = rows(jnp.maximum(cand_u, 0))  # (W, R)
     e, w = targets[i], weights[i]
-    cp = b @ C
+    cp = jnp.sum(b[:, None] * C, axis=0)
     wres = w * (cp - e)
     # slope = 2 (Cu − cp)·wres; scale = (Cu + cp)·|wres| ≥ |Cu − cp|·|wres| (coefficients ≥ 0)
-    cu = Cu @ jnp.stack([wres, jnp.abs(wres)], 1)  # (W, 2)
-    slope = 2.0 * (cu[:, 0] - cp @ wres)
-    scale = cu[:, 1] + cp @ jnp.abs(wres)
-    length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - b @ X.vertices[verts], axis=-1)
+    slope = 2.0 * jnp.sum((Cu - cp) * wres, axis=-1)
+    scale = jnp.sum((Cu + cp) * jnp.abs(wres), axis=-1)
+    length = jnp.linalg.norm(X.vertices[jnp.maximum(cand_u, 0)] - jnp.sum(b[:, None] * X.vertices[verts], axis=0), axis=-1)
     ok = (cand_u >= 0) & (slope < -1e-6 * scale) & (length > 1e-6 * X.diameter)
     rate = jnp.where(ok, slope / jnp.where(length > 0, length, 1.0), jnp.inf)  # per unit length
     best = jnp.argmin(rate)
@@ -193,7 +194,13 @@ def sweep(pts: MeshPoints, X: Sampled, fixed_vertices, targets, weights, n_sweep
     fixed_rows = jnp.concatenate([X.geodesics[:, fixed_vertices], vertex_field], 1)  # (V, m + E), fixed
 
     def one_sweep(_, pts):
-        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, X, fixed_rows, targets, weights), pts)
+        # Faces change only in the hops after the block steps: the distances between face
+        # corners are gathered once per sweep, and each block step reads its point's slice
+        # (indexed by the loop counter, so no gather in the inner loop).
+        corners = X.faces[pts.faces]  # (n, 3)
+        corner_distances = X.geodesics[corners[:, :, None, None], corners[None, None, :, :]]  # (n, 3, n, 3)
+        corner_rows = fixed_rows[corners]  # (n, 3, m + E)
+        pts = jax.lax.fori_loop(0, n, lambda i, p: _block_step(i, p, corner_distances, corner_rows, targets, weights), pts)
         # The hop tests read one table of vertex-to-point distances (contiguous rows of D,
         # computed once per sweep) instead of scattered lookups per point.
         table = field(X, pts)

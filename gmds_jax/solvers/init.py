@@ -29,17 +29,11 @@ def histograms(X: Sampled, points, radius, bins: int, vertex_weights=None):
     as fractions of the shape's area; ``vertex_weights`` (V,) in [0, 1] (e.g. a part's
     membership) weight the area further."""
     d = X.geodesics[points] / radius * (bins - 1)  # (P, V) continuous bin coordinate
-    lo = jnp.floor(d)
-    frac = d - lo
     areas = X.areas if vertex_weights is None else X.areas * vertex_weights
-    w = jnp.where(X.valid & (d <= bins - 1), areas / X.area, 0.0)[None, :] * jnp.ones_like(d)
-    lo = jnp.clip(lo.astype(jnp.int32), 0, bins - 1)
-    hi = jnp.clip(lo + 1, 0, bins - 1)
-    rows = jnp.arange(points.shape[0])[:, None] * bins
-    n = points.shape[0] * bins
-    h = jax.ops.segment_sum((w * (1 - frac)).ravel(), (rows + lo).ravel(), num_segments=n)
-    h = h + jax.ops.segment_sum((w * frac).ravel(), (rows + hi).ravel(), num_segments=n)
-    return h.reshape(points.shape[0], bins)
+    w = jnp.where(X.valid & (d <= bins - 1), areas / X.area, 0.0)  # (P, V)
+    # Tent binning as a dense product (no scatter): bin b gets max(0, 1 − |d − b|).
+    tent = jnp.maximum(0.0, 1.0 - jnp.abs(d[:, :, None] - jnp.arange(bins, dtype=d.dtype)))  # (P, V, bins)
+    return jnp.sum(w[:, :, None] * tent, axis=1)
 
 
 def candidates(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, fields=(None, None)):

@@ -1,0 +1,55 @@
+"""``jit``: ``jax.jit`` with the compiler options of the solvers' entry points.
+
+XLA's CPU backend hands small dots and reductions to YNNPACK library calls.  In the solvers'
+inner loops (3×3 systems and rows of ~100 terms, thousands of sequential block steps per
+pair) each such call costs far more than its arithmetic: with them switched off, batched
+GMDS runs about 3× faster on a 2-core CPU (``benchmarks/pairwise.py``).  The option is an
+XLA CPU debug option, applied per compiled function (``compiler_options``), never process
+wide; other backends ignore it, and a JAX whose XLA does not know it gets no options.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+
+__all__ = ["jit", "compiler_options"]
+
+_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}  # empty list: no YNNPACK fusions
+
+
+@functools.cache
+def compiler_options() -> dict:
+    """The options if this JAX accepts them (probed once, on first use), else {}."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=_OPTIONS).lower(1.0).compile()
+    except Exception:  # an XLA without the option: compile as usual
+        return {}
+    return dict(_OPTIONS)
+
+
+class _Jitted:
+    """A function jitted on first call (so importing gmds_jax initialises no backend)."""
+
+    def __init__(self, fun, kwargs):
+        functools.update_wrapper(self, fun)
+        self._fun, self._kwargs, self._jitted = fun, kwargs, None
+
+    def _get(self):
+        if self._jitted is None:
+            self._jitted = jax.jit(self._fun, compiler_options=compiler_options(), **self._kwargs)
+        return self._jitted
+
+    def __call__(self, *args, **kwargs):
+        return self._get()(*args, **kwargs)
+
+    def lower(self, *args, **kwargs):
+        return self._get().lower(*args, **kwargs)
+
+
+def jit(fun=None, **kwargs):
+    """``jax.jit(fun, **kwargs)`` with ``compiler_options()``; usable as ``@jit`` or ``@jit(...)``."""
+    if fun is None:
+        return functools.partial(jit, **kwargs)
+    return _Jitted(fun, kwargs)
