@@ -177,18 +177,24 @@ def pairwise_distances(
             src_a, src_b = first[sel], second[sel]
             # No bigger chunks than there are pairs (small jobs compute no padding pairs).
             for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
-                jobs.append((src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
+                jobs.append(((ga, gb, len(a)), src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
 
         def solve(job):
-            rows, cols, stack_a, stack_b, a, b = job
-            return np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
+            _, rows, cols, stack_a, stack_b, a, b = job
+            D[rows, cols] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
+            return len(rows)
 
+        compiled = set()
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            futures = {pool.submit(solve, job): job for job in jobs}
+            futures = []
+            for job in jobs:
+                if job[0] in compiled:
+                    futures.append(pool.submit(solve, job))
+                else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
+                    bar.update(solve(job))
+                    compiled.add(job[0])
             for future in as_completed(futures):
-                rows, cols = futures[future][:2]
-                D[rows, cols] = future.result()
-                bar.update(len(rows))
+                bar.update(future.result())
     bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
     if not np.all(np.isfinite(D)):
