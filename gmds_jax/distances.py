@@ -21,7 +21,7 @@ from ._jit import jit
 from .geometry.mesh import Shape
 from .losses import check_loss
 from .problems import Sampled, bucket_size, pad_sampled, sampled
-from .solvers.embedding import points_xy
+from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
@@ -39,7 +39,36 @@ FACE_BUCKET = 128
 FAN_BUCKET = 2
 
 
-class GHResult(eqx.Module):
+class _PairMaps(eqx.Module):
+    """The samples of both shapes and the maps f: a → b, g: b → a (fields shared by
+    ``GHResult`` and ``ParetoResult``, documented there)."""
+
+    points_a: Float[Array, "N 2"]
+    f_points: Float[Array, "N 2"]
+    points_b: Float[Array, "M 2"]
+    g_points: Float[Array, "M 2"]
+    samples_a: Int[Array, " N"]
+    samples_b: Int[Array, " M"]
+    f_triangles: Int[Array, " N"]
+    f_barycentric: Float[Array, "N 3"]
+    g_triangles: Int[Array, " M"]
+    g_barycentric: Float[Array, "M 3"]
+
+    def swapped(self):
+        """The same result seen from (b, a): its a/b and f/g fields exchanged."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return dataclasses.replace(self, **{_MIRRORED[k]: v for k, v in values.items() if k in _MIRRORED})
+
+
+def _pair_maps(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints) -> dict:
+    """The ``_PairMaps`` fields of maps f: A → B and g: B → A."""
+    return dict(
+        points_a=A.vertices[A.samples], f_points=points_xy(B, f), points_b=B.vertices[B.samples], g_points=points_xy(A, g),
+        samples_a=A.samples, samples_b=B.samples, f_triangles=f.faces, f_barycentric=f.bary, g_triangles=g.faces, g_barycentric=g.bary,
+    )  # fmt: skip
+
+
+class GHResult(_PairMaps):
     """Result of ``gromov_hausdorff``.
 
     Attributes:
@@ -57,20 +86,6 @@ class GHResult(eqx.Module):
     dis_g: Float[Array, ""]
     dis_fg: Float[Array, ""]
     stress: Float[Array, ""]
-    points_a: Float[Array, "N 2"]
-    f_points: Float[Array, "N 2"]
-    points_b: Float[Array, "M 2"]
-    g_points: Float[Array, "M 2"]
-    samples_a: Int[Array, " N"]
-    samples_b: Int[Array, " M"]
-    f_triangles: Int[Array, " N"]
-    f_barycentric: Float[Array, "N 3"]
-    g_triangles: Int[Array, " M"]
-    g_barycentric: Float[Array, "M 3"]
-
-    def swapped(self) -> GHResult:
-        """The same result seen from (b, a)."""
-        return _swapped(self)
 
 
 _MIRRORED_PAIRS = (
@@ -79,12 +94,6 @@ _MIRRORED_PAIRS = (
     ("membership_a", "membership_b"), ("memberships_a", "memberships_b"),
 )  # fmt: skip
 _MIRRORED = {**dict(_MIRRORED_PAIRS), **{b: a for a, b in _MIRRORED_PAIRS}}
-
-
-def _swapped(result):
-    """A ``GHResult`` / ``ParetoResult`` seen from (b, a): its a/b and f/g fields exchanged."""
-    values = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
-    return dataclasses.replace(result, **{_MIRRORED[k]: v for k, v in values.items() if k in _MIRRORED})
 
 
 def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs) -> GMDSOptions:
@@ -147,11 +156,7 @@ def fingerprint(x: Sampled) -> str:
 @jit(static_argnames=("opts",))
 def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:
     sol: GHSolution = solve_gh(A, B, opts)
-    return GHResult(
-        sol.distance, sol.dis_f, sol.dis_g, sol.dis_fg, sol.stress,
-        A.vertices[A.samples], points_xy(B, sol.f), B.vertices[B.samples], points_xy(A, sol.g),
-        A.samples, B.samples, sol.f.faces, sol.f.bary, sol.g.faces, sol.g.bary,
-    )  # fmt: skip
+    return GHResult(distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress, **_pair_maps(A, B, sol.f, sol.g))
 
 
 def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float | None = None, eps: float | None = None, **options) -> GHResult:
@@ -219,7 +224,7 @@ def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None
     return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
 
 
-class ParetoResult(eqx.Module):
+class ParetoResult(_PairMaps):
     """Result of ``partial_similarity``: the fuzzy Pareto frontier (§4.1, §4.3, §6.7).
 
     Attributes:
@@ -247,16 +252,6 @@ class ParetoResult(eqx.Module):
     membership_b: Float[Array, " M"]
     memberships_a: Float[Array, "L N"]
     memberships_b: Float[Array, "L M"]
-    points_a: Float[Array, "N 2"]
-    f_points: Float[Array, "N 2"]
-    points_b: Float[Array, "M 2"]
-    g_points: Float[Array, "M 2"]
-    samples_a: Int[Array, " N"]
-    samples_b: Int[Array, " M"]
-    f_triangles: Int[Array, " N"]
-    f_barycentric: Float[Array, "N 3"]
-    g_triangles: Int[Array, " M"]
-    g_barycentric: Float[Array, "M 3"]
     delta: float = eqx.field(static=True, default=0.5)
 
     @property
@@ -275,9 +270,6 @@ class ParetoResult(eqx.Module):
         pa, pb = np.asarray(self.part_a), np.asarray(self.part_b)
         return (np.asarray(self.points_a)[pa], np.asarray(self.f_points)[pa], np.asarray(self.points_b)[pb], np.asarray(self.g_points)[pb])
 
-    def swapped(self) -> ParetoResult:
-        """The same result seen from (b, a)."""
-        return _swapped(self)
 
 
 def partial_options(**kwargs) -> PartialOptions:
@@ -307,11 +299,10 @@ def _solve_partial_result(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, po
     sol = solve_partial_both(A, B, lambdas, opts, popts)
     score = salukwadze_scores(sol, A, B)
     k = jnp.argmin(score)
+    f, g = jax.tree.map(lambda x: x[k], (sol.f, sol.g))
     return ParetoResult(
-        lambdas, sol.epsilons, sol.partialities, score[k], k, sol.m_a[k], sol.m_b[k], sol.m_a, sol.m_b,
-        A.vertices[A.samples], points_xy(B, jax.tree.map(lambda x: x[k], sol.f)),
-        B.vertices[B.samples], points_xy(A, jax.tree.map(lambda x: x[k], sol.g)),
-        A.samples, B.samples, sol.f.faces[k], sol.f.bary[k], sol.g.faces[k], sol.g.bary[k],
+        lambdas=lambdas, epsilons=sol.epsilons, partialities=sol.partialities, salukwadze=score[k], index=k,
+        membership_a=sol.m_a[k], membership_b=sol.m_b[k], memberships_a=sol.m_a, memberships_b=sol.m_b, **_pair_maps(A, B, f, g),
     )  # fmt: skip
 
 

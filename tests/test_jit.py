@@ -20,5 +20,8 @@ def test_jit_matches_jax_jit_and_drops_library_fusions():
     ours = jit(_weighted_grams, static_argnames=("scale",))
     np.testing.assert_allclose(ours(x, w, scale=2.0), plain(x, w, scale=2.0), rtol=1e-5)
     assert ours.__name__ == "_weighted_grams"
-    if compiler_options():  # the option exists in this XLA: it must take effect
+    if "__ynn_fusion" in plain.lower(x, w, scale=2.0).compile().as_text():
+        # This XLA fuses such products into YNNPACK calls: the wrapper must know the option and
+        # compile without them (a probe that failed silently would leave them in).
+        assert compiler_options()
         assert "__ynn_fusion" not in ours.lower(x, w, scale=2.0).compile().as_text()
