@@ -24,6 +24,7 @@ from .problems import Sampled, bucket_size, pad_sampled, sampled
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
+from .solvers.init import init_method
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
 __all__ = [
@@ -104,8 +105,13 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
     if unknown:
         raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(names - {'loss', 'p', 'eps'})}")
     opts = GMDSOptions(loss=loss, p=2.0 if p is None else float(p), eps=1.0 if eps is None else float(eps), **kwargs)
-    if opts.init_points < 3 or opts.candidates < 1 or opts.candidates ** opts.init_points > 2_000_000:
-        raise ValueError("need init_points >= 3, candidates >= 1 and candidates**init_points <= 2e6 (the exhaustive search)")
+    if opts.init_points < 3 or opts.candidates < 1:
+        raise ValueError(f"need init_points >= 3 and candidates >= 1, got {opts.init_points} and {opts.candidates}")
+    method = init_method(opts.init, opts.init_points, opts.candidates)  # raises on an unknown name
+    if method in ("exhaustive", "both") and opts.candidates**opts.init_points > 2_000_000:
+        raise ValueError(f"init={opts.init!r} searches candidates**init_points = {opts.candidates**opts.init_points} maps (at most 2e6); use init='greedy' or fewer points")
+    if opts.hypothesis_levels is not None and opts.hypothesis_levels < 1:
+        raise ValueError(f"hypothesis_levels must be >= 1 or None, got {opts.hypothesis_levels}")
     if opts.rounds < 1 or opts.sweeps < 1:
         raise ValueError("rounds and sweeps must be >= 1")
     if not 1 <= opts.hypotheses <= 4:

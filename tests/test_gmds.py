@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import gmds_jax as gj
-from gmds_jax.distances import fingerprint
+from gmds_jax.distances import fingerprint, gmds_options
 from gmds_jax.losses import irls_weights, rho
 from gmds_jax.problems import pad_sampled
 from gmds_jax.solvers import gh
@@ -121,12 +121,68 @@ def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
 
 
 def test_discrete_initialisation_maps_a_shape_onto_itself(pair):
-    from gmds_jax.solvers.init import best_discrete_maps
-
     _, _, (A, _) = pair
-    maps, dis = best_discrete_maps(A, A, 5, 4, 1.0, 16)
+    maps, dis = _discrete_maps(A, A, 5, 4)
     assert float(dis[0]) == pytest.approx(0.0, abs=1e-5)
     np.testing.assert_array_equal(np.asarray(maps[0]), np.asarray(A.samples[:5]))
+
+
+def _discrete_maps(A, B, n0, k, **kw):
+    """``best_discrete_maps`` compiled whole (faster than op by op)."""
+    from gmds_jax.solvers.init import best_discrete_maps
+
+    return jax.jit(best_discrete_maps, static_argnums=(2, 3, 4, 5), static_argnames=("n_maps", "method"))(A, B, n0, k, 1.0, 16, **kw)
+
+
+def test_histograms_are_the_dense_tent_binning(pair):
+    from gmds_jax.solvers.init import histograms
+
+    _, _, (A, _) = pair
+    radius, bins = 0.6 * float(A.diameter), 16
+    got = np.asarray(histograms(A, A.samples[:7], radius, bins))
+    d = np.asarray(A.geodesics)[np.asarray(A.samples[:7])] / radius * (bins - 1)
+    w = np.where(d <= bins - 1, np.asarray(A.areas) / float(A.area), 0.0)
+    tent = np.maximum(0.0, 1.0 - np.abs(d[:, :, None] - np.arange(bins)))
+    np.testing.assert_allclose(got, np.einsum("pv,pvb->pb", w, tent), atol=1e-5)
+    # Every vertex within R' contributes its whole area fraction.
+    np.testing.assert_allclose(got.sum(1), w.sum(1), rtol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["exhaustive", "greedy", "both"])
+def test_discrete_maps_report_their_own_distortion(pair, method):
+    _, _, (A, B) = pair
+    n0 = 5
+    maps, dis = _discrete_maps(A, B, n0, 4, n_maps=4, method=method)
+    index = {int(v): k for k, v in enumerate(np.asarray(B.samples))}
+    DA, DB = np.asarray(A.sample_geodesics())[:n0, :n0], np.asarray(B.sample_geodesics())
+    for m, d in zip(np.asarray(maps), np.asarray(dis)):
+        pi = [index[int(v)] for v in m]  # images are samples of B
+        assert float(d) == pytest.approx(np.abs(DA - DB[np.ix_(pi, pi)]).max(), abs=1e-5)
+
+
+def test_pooled_search_is_at_least_as_good_as_either(pair):
+    _, _, (A, B) = pair
+    best = {m: float(jnp.min(_discrete_maps(A, B, 6, 4, method=m)[1])) for m in ("exhaustive", "greedy", "both")}
+    assert best["both"] == pytest.approx(min(best["exhaustive"], best["greedy"]), abs=1e-6), best
+
+
+def test_greedy_search_handles_many_initial_points(pair):
+    """n0 = 10, K = 5: 5^10 ≈ 10^7 maps, beyond the exhaustive search; the greedy pairing and
+    merging (§6.5) still finds the identity of a shape onto itself."""
+    _, _, (A, _) = pair
+    maps, dis = _discrete_maps(A, A, 10, 5, method="greedy")
+    assert float(dis[0]) == pytest.approx(0.0, abs=1e-5)
+    np.testing.assert_array_equal(np.asarray(maps[0]), np.asarray(A.samples[:10]))
+
+
+def test_initialisation_options_are_validated():
+    assert gmds_options(init_points=10).init == "auto"  # auto → greedy beyond 10^5 maps
+    with pytest.raises(ValueError, match="init must be one of"):
+        gmds_options(init="random")
+    with pytest.raises(ValueError, match="greedy"):
+        gmds_options(init="exhaustive", init_points=10)
+    with pytest.raises(ValueError, match="hypothesis_levels"):
+        gmds_options(hypothesis_levels=0)
 
 
 def test_levels():

@@ -21,7 +21,7 @@ from ..losses import LINF_SCHEDULE, irls_weights, rho
 from ..problems import Sampled
 from .embedding import MeshPoints, place_at_vertices, point_to_point, sweep, vertex_to_points
 from .embedding import field as vertex_field
-from .init import best_discrete_maps
+from .init import best_discrete_maps, descriptors, init_method
 
 __all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
@@ -34,7 +34,11 @@ class GMDSOptions:
       loss: "linf" (default, the paper's target), "l2", "lp", "huber", "geman_mcclure".
       p: exponent for "lp"; eps: scale (shape units) for "huber" / "geman_mcclure".
       init_points: n0, samples of the coarsest level placed by the discrete search.
-      candidates: K descriptor matches per coarse point (the search visits K^n0 maps).
+      candidates: K descriptor matches per coarse point (the reduced space has K^n0 maps).
+      init: the discrete search (§6.5): "exhaustive" (the global minimum over the K^n0 maps),
+        "greedy" (the paper's pairing, merging and completion; any n0), "both" (the two pooled:
+        the completions reach samples outside the K candidates, the exhaustive search every
+        combination of them) or "auto" (default: "both" up to 10⁵ maps, else "greedy").
       descriptor_radius: R' as a fraction of the larger diameter; descriptor_bins: histogram bins.
       rounds: IRLS rounds at full resolution, coarse_rounds at the coarser levels;
         sweeps: Gauss-Seidel sweeps per round.
@@ -42,6 +46,9 @@ class GMDSOptions:
       reflections: also refine the best orientation-reversing initial map, keep the better.
       hypotheses: initial maps refined through the coarse levels (4, default: per orientation the
         best and a second, different map; 2: the best per orientation); the best goes on.
+      hypothesis_levels: how many levels all hypotheses go through before the best one goes on
+        alone (default 2: with levels 6, 12, 24, 50 the best after 12 goes on; None: all but the
+        last).
     """
 
     loss: str = "linf"
@@ -49,6 +56,7 @@ class GMDSOptions:
     eps: float = 1.0
     init_points: int = 6
     candidates: int = 5
+    init: str = "auto"
     descriptor_radius: float = 1.0
     descriptor_bins: int = 16
     rounds: int = 6
@@ -57,6 +65,7 @@ class GMDSOptions:
     mixed_weight: float = 1.0
     reflections: bool = True
     hypotheses: int = 4
+    hypothesis_levels: int | None = 2
 
 
 class GHSolution(eqx.Module):
@@ -274,8 +283,10 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: P
     if parts is not None:
         part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)
         part_ba = (parts.m_b, parts.m_a, parts.D, parts.field_b, parts.field_a)
-    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab)
-    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba)
+    h_a, h_b = descriptors(A, B, opts.descriptor_radius, opts.descriptor_bins, (None, None) if parts is None else (parts.field_a, parts.field_b))
+    method = init_method(opts.init, n0, opts.candidates)
+    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab, hists=(h_a, h_b), method=method)
+    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=method)
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)
@@ -284,20 +295,21 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: P
             f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
         return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds, _prefix_parts(parts, n))
 
-    # Every initial map goes through the coarse levels (the only level if there is one); the
-    # best continues to full resolution.
-    coarse_sizes = sizes[:-1] or sizes
+    # Every initial map goes through the first ``hypothesis_levels`` coarse levels (the only
+    # level if there is one); the best continues alone up to full resolution.
+    n_coarse = max(len(sizes) - 1, 1)
+    n_parallel = n_coarse if opts.hypothesis_levels is None else max(1, min(opts.hypothesis_levels, n_coarse))
 
     def coarse(fv, gv):
         f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None
-        for k, n in enumerate(coarse_sizes):
+        for k, n in enumerate(sizes[:n_parallel]):
             f, g, score = level(n, f, g, k == 0)
         return f, g, score
 
     fs, gs, scores = jax.vmap(coarse)(f_vertices, g_vertices)
     k = jnp.argmin(scores)
     f, g = jax.tree.map(lambda x: x[k], (fs, gs))
-    if len(sizes) > 1:
-        f, g, _ = level(sizes[-1], f, g, False)
+    for n in sizes[n_parallel:]:
+        f, g, _ = level(n, f, g, False)
     dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
     return GHSolution(f, g, dis_f, dis_g, dis_fg, stress)

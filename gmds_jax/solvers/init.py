@@ -3,9 +3,10 @@
 The coarsest level maps the first n0 farthest-point samples of S onto samples of Q.  Every
 coarse point s_i gets the K samples of Q with the most similar descriptor (the histogram of
 geodesic distances within an R'-ball, weighted by area); the reduced space
-F_init = C_1 × ... × C_n0 (K^n0 maps) is then searched exhaustively, vmapped, for the
-minimum-distortion discrete map, i.e. the global minimum that the paper's greedy matching
-and branch and bound approximate and certify.  Symmetric shapes make correspondence
+F_init = C_1 × ... × C_n0 (K^n0 maps) is then searched for the minimum-distortion discrete map:
+exhaustively, vmapped (the global minimum on F_init, which the paper's branch and bound
+certifies), by the paper's greedy pairing, merging and completion (any n0; the completion may
+leave F_init for better images), or both, pooled.  Symmetric shapes make correspondence
 ambiguous (§5, Fig. 8), and intrinsic distortion cannot tell a map from its mirror image, so
 the best orientation-preserving and the best orientation-reversing maps are both returned;
 the caller refines both and keeps the better.
@@ -21,7 +22,7 @@ import numpy as np
 
 from ..problems import Sampled
 
-__all__ = ["histograms", "candidates", "best_discrete_maps"]
+__all__ = ["histograms", "descriptors", "candidates", "best_discrete_maps"]
 
 
 def histograms(X: Sampled, points, radius, bins: int, vertex_weights=None):
@@ -31,17 +32,30 @@ def histograms(X: Sampled, points, radius, bins: int, vertex_weights=None):
     d = X.geodesics[points] / radius * (bins - 1)  # (P, V) continuous bin coordinate
     areas = X.areas if vertex_weights is None else X.areas * vertex_weights
     w = jnp.where(X.valid & (d <= bins - 1), areas / X.area, 0.0)  # (P, V)
-    # Tent binning as a dense product (no scatter): bin b gets max(0, 1 − |d − b|).
-    tent = jnp.maximum(0.0, 1.0 - jnp.abs(d[:, :, None] - jnp.arange(bins, dtype=d.dtype)))  # (P, V, bins)
-    return jnp.sum(w[:, :, None] * tent, axis=1)
+    # Tent binning: bins ⌊d⌋ and ⌊d⌋ + 1 get w (1 − frac) and w frac.  A segment sum of the
+    # P V weights costs less than the dense (P, V, bins) tent product (2-3× on a CPU).
+    d = jnp.minimum(d, bins)  # far (and padded, infinite) vertices carry zero weight
+    lower = jnp.floor(d)
+    frac = d - lower
+    n_rows, width = d.shape[0], bins + 2  # bins ≥ ``bins`` take the zero weights
+    index = (jnp.arange(n_rows)[:, None] * width + lower.astype(jnp.int32)).ravel()
+    size = n_rows * width
+    hist = jax.ops.segment_sum((w * (1.0 - frac)).ravel(), index, size) + jax.ops.segment_sum((w * frac).ravel(), index + 1, size)
+    hist = hist.reshape(n_rows, width)
+    return hist[:, :bins]
 
 
-def candidates(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, fields=(None, None)):
-    """(n0, k) indices into B's samples with the descriptors closest to A's first n0 samples
-    (descriptors of the parts when ``fields``, per-vertex memberships of A and B, are given)."""
+def descriptors(A: Sampled, B: Sampled, radius_fraction: float, bins: int, fields=(None, None)):
+    """(N_A, bins), (N_B, bins) descriptors of all samples of A and B (§6.5): histograms in the
+    R'-ball, R' = ``radius_fraction`` × the larger diameter (of the parts when ``fields``,
+    per-vertex memberships of A and B, are given).  Both directions of a pair share them."""
     radius = radius_fraction * jnp.maximum(A.diameter, B.diameter)
-    ha = histograms(A, A.samples[:n0], radius, bins, fields[0])
-    hb = histograms(B, B.samples, radius, bins, fields[1])
+    return histograms(A, A.samples, radius, bins, fields[0]), histograms(B, B.samples, radius, bins, fields[1])
+
+
+def candidates(ha, hb, k: int):
+    """(n0, k) indices into B's samples with the descriptors closest to those of A's first
+    samples, ``ha`` (n0, bins) against ``hb`` (N_B, bins)."""
     d2 = jnp.sum((ha[:, None, :] - hb[None, :, :]) ** 2, axis=-1)
     return jax.lax.top_k(-d2, k)[1]
 
@@ -52,27 +66,29 @@ def _signed_areas(xy, triples):
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
-def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256, n_maps: int = 2, parts=None):
-    """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
+def _orientation_choice(A: Sampled, B: Sampled, maps, dis, n_maps: int):
+    """(n_maps,) rows of ``maps`` (C, n0) (indices into B's samples, distortions ``dis`` (C,)):
+    the best orientation-preserving and orientation-reversing maps, then for each orientation
+    the best map that differs from it in at least half of the images (repeats where none does)."""
+    n0 = maps.shape[1]
+    triples = np.array(list(itertools.combinations(range(n0), 3)), np.int32)
+    area_a = _signed_areas(A.vertices[A.samples[:n0]], triples)  # (T,)
+    area_b = _signed_areas(B.vertices[B.samples][maps], triples)  # (C, T)
+    preserving = jnp.sum(area_b * area_a, axis=1) >= 0
+    chosen = []
+    for o in (preserving, ~preserving):
+        first = jnp.argmin(jnp.where(o, dis, jnp.inf))
+        chosen.append(jnp.where(jnp.any(o), first, 0))
+    for o, first in zip((preserving, ~preserving), list(chosen)):
+        far = jnp.sum(maps != maps[first], axis=1) >= (n0 + 1) // 2
+        second = jnp.argmin(jnp.where(o & far, dis, jnp.inf))
+        chosen.append(jnp.where(jnp.any(o & far), second, first))
+    return jnp.stack(chosen[:n_maps])
 
-    Returns (n_maps, n0) vertex indices of B (n_maps ≤ 4): the best orientation-preserving and
-    orientation-reversing maps among the ``n_top`` best, then for each orientation the best
-    map that differs from it in at least half of the images (repeats where none exists), and
-    their (2,) distortions max_ij |d_A(s_i, s_j) − d_B(π_i, π_j)|.
 
-    ``parts`` (m_a (≥ n0,), m_b (N_B,), D, field_a (V_A,), field_b (V_B,)), optional: part
-    descriptors and the fuzzy distortion of eq. 19, max{m_i m_j |d_A − d_B|, D m_i (1 − m_b(π_i))}.
-    """
-    fields = (None, None) if parts is None else parts[3:]
-    cand = candidates(A, B, n0, k, radius_fraction, bins, fields)  # (n0, k)
-    combos = jnp.asarray(np.array(list(itertools.product(range(k), repeat=n0)), np.int32))  # (k^n0, n0)
-    pi = cand[jnp.arange(n0)[None, :], combos]  # (C, n0) indices into B.samples
-    DA = A.sample_geodesics()[:n0, :n0]
-    DB = B.sample_geodesics()
-    # The maps are the grid C_1 × ... × C_n0 (row-major, as ``combos``): the distortion of pair
-    # (i, j) is a (k, k) table broadcast along axes i and j; the max over pairs needs no gather.
-    DC = DB[cand[:, :, None, None], cand[None, None, :, :]]  # (n0, k, n0, k) d_B between candidates
-    m_a = jnp.ones(n0, DA.dtype) if parts is None else parts[0]
+def _exhaustive(DA, DC, single, n_top: int):
+    """All K^n0 maps of C_1 × ... × C_n0: (n_top, n0) candidate indices of the best, their distortions."""
+    n0, k = DC.shape[:2]
 
     def along(table, axes):
         shape = [1] * n0
@@ -80,31 +96,162 @@ def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction:
             shape[ax] = k
         return table.reshape(shape)
 
+    # The maps are the grid C_1 × ... × C_n0 (row-major, as ``combos``): the distortion of pair
+    # (i, j) is a (k, k) table broadcast along axes i and j; the max over pairs needs no gather.
     dis = jnp.zeros((k,) * n0, DA.dtype)
     for i, j in itertools.combinations(range(n0), 2):
-        dis = jnp.maximum(dis, along(m_a[i] * m_a[j] * jnp.abs(DA[i, j] - DC[i, :, j, :]), (i, j)))
-    if parts is not None:  # out-of-part terms D m_i (1 − m_b(π_i)), one axis each
-        _, m_b, D = parts[:3]
+        dis = jnp.maximum(dis, along(jnp.abs(DA[i, j] - DC[i, :, j, :]), (i, j)))
+    if single is not None:
         for i in range(n0):
-            dis = jnp.maximum(dis, along(D * m_a[i] * (1 - m_b[cand[i]]), (i,)))
+            dis = jnp.maximum(dis, along(single[i], (i,)))
     dis = dis.reshape(-1)
-    # Orientation only for the best maps (a mirrored map of a near-symmetric shape is close
-    # to the best; an asymmetric shape's mirrored maps are far worse and never chosen).
     top = jax.lax.top_k(-dis, min(n_top, dis.shape[0]))[1]
-    triples = np.array(list(itertools.combinations(range(n0), 3)), np.int32)
-    area_a = _signed_areas(A.vertices[A.samples[:n0]], triples)  # (T,)
-    area_b = _signed_areas(B.vertices[B.samples][pi[top]], triples)  # (top, T)
-    preserving = area_b @ area_a >= 0
-    d_top = dis[top]
-    maps = pi[top]  # (top, n0)
-    chosen = []
-    for o in (preserving, ~preserving):
-        first = jnp.argmin(jnp.where(o, d_top, jnp.inf))
-        chosen.append(jnp.where(jnp.any(o), first, 0))
-    for o, first in zip((preserving, ~preserving), list(chosen)):
-        # A second, different map of the same orientation: other images for half the points.
-        far = jnp.sum(maps != maps[first], axis=1) >= (n0 + 1) // 2
-        second = jnp.argmin(jnp.where(o & far, d_top, jnp.inf))
-        chosen.append(jnp.where(jnp.any(o & far), second, first))
-    chosen = top[jnp.stack(chosen[:n_maps])]
-    return B.samples[pi[chosen]], dis[chosen]
+    combos = jnp.asarray(np.array(list(itertools.product(range(k), repeat=n0)), np.int32))  # (k^n0, n0)
+    return combos[top], dis[top]
+
+
+def _partial_distortions(DA, DC, single, corr):
+    """(E,) distortions of partial maps ``corr`` (E, n0), candidate indices with −1 for points
+    outside the map's domain: the largest term among the defined points."""
+    n0 = DA.shape[0]
+    defined = corr >= 0
+    c = jnp.maximum(corr, 0)
+    points = jnp.arange(n0)
+    d = DC[points[None, :, None], c[:, :, None], points[None, None, :], c[:, None, :]]  # (E, n0, n0)
+    terms = jnp.where(defined[:, :, None] & defined[:, None, :], jnp.abs(DA - d), 0.0)
+    out = jnp.max(terms, axis=(1, 2))
+    if single is not None:
+        out = jnp.maximum(out, jnp.max(jnp.where(defined, single[points, c], 0.0), axis=1))
+    return out
+
+
+def _merge(corr, dis, DA, DC, single):
+    """One greedy merging pass (§6.5, step 2): in increasing order of distortion, each
+    remaining correspondence joins the remaining one with a disjoint domain that gives the
+    smallest distortion of the union; both leave the list.  (E, n0) → (E // 2, n0), with
+    distortion inf for unused rows."""
+    E, n0 = corr.shape
+    order = jnp.argsort(dis)
+    corr, dis = corr[order], dis[order]
+    defined = corr >= 0
+
+    def step(t, state):
+        alive, out, out_dis, n_out = state
+        union = jnp.where(defined[t][None, :], corr[t][None, :], corr)  # (E, n0)
+        ok = alive & alive[t] & ~jnp.any(defined[t][None, :] & defined, axis=1)
+        union_dis = jnp.where(ok, _partial_distortions(DA, DC, single, union), jnp.inf)
+        partner = jnp.argmin(union_dis)
+        merged = ok[partner]
+        slot = jnp.minimum(n_out, E // 2 - 1)
+        out = out.at[slot].set(jnp.where(merged, union[partner], out[slot]))
+        out_dis = out_dis.at[slot].set(jnp.where(merged, union_dis[partner], out_dis[slot]))
+        alive = alive.at[t].set(False).at[partner].set(alive[partner] & ~merged)
+        return alive, out, out_dis, n_out + merged.astype(jnp.int32)
+
+    init = (jnp.isfinite(dis), jnp.full((E // 2, n0), -1, corr.dtype), jnp.full((E // 2,), jnp.inf, dis.dtype), jnp.int32(0))
+    _, out, out_dis, _ = jax.lax.fori_loop(0, E, step, init)
+    return out, out_dis
+
+
+def _greedy(DA, DC, single, max_size: int = 16):
+    """Hierarchical greedy matching on F_init (§6.5): pairing, merging into 4-, 8-, ...
+    point correspondences (up to ``max_size`` points and n0).  Returns the last level's
+    partial maps (E, n0) (candidate indices, −1 outside the domain) and their distortions."""
+    n0, k = DC.shape[:2]
+    # Pairing (step 1): for every pair of coarse points (i, j) the best images in C_i × C_j.
+    pairs = np.array(list(itertools.combinations(range(n0), 2)), np.int32)  # (P, 2)
+    i, j = pairs[:, 0], pairs[:, 1]
+    table = jnp.abs(DA[i, j][:, None, None] - DC[i, :, j, :])  # (P, k, k)
+    if single is not None:
+        table = jnp.maximum(table, jnp.maximum(single[i][:, :, None], single[j][:, None, :]))
+    best = jnp.argmin(table.reshape(len(pairs), -1), axis=1)
+    corr = jnp.full((len(pairs), n0), -1, jnp.int32)
+    rows = np.arange(len(pairs))
+    corr = corr.at[rows, i].set((best // k).astype(jnp.int32)).at[rows, j].set((best % k).astype(jnp.int32))
+    dis = jnp.min(table.reshape(len(pairs), -1), axis=1)
+    size = 2
+    while 2 * size <= min(n0, max_size) and corr.shape[0] >= 2:
+        corr, dis = _merge(corr, dis, DA, DC, single)
+        size *= 2
+    return corr, dis
+
+
+def _complete(corr, cand, DA, DB, weights, out_b):
+    """Completion (§6.5, step 3): every point outside a partial map's domain goes to the
+    sample of B minimising its largest distortion against the domain's points.  ``corr``
+    (E, n0) candidate indices (−1 outside); DA (n0, n0), DB (M, M) sample distances, weights
+    (n0, n0) of the pair terms, out_b (n0, M) out-of-part terms or None.  Returns (E, n0)
+    indices into B's samples."""
+    n0 = corr.shape[1]
+    defined = corr >= 0
+    pi = jnp.where(defined, cand[jnp.arange(n0)[None, :], jnp.maximum(corr, 0)], 0)  # (E, n0)
+    # cost[e, j, q] = max over defined i of w_ij |d_A(s_i, s_j) − d_B(q_pi_i, q)|
+    gap = weights[None, :, :, None] * jnp.abs(DA[None, :, :, None] - DB[pi][:, :, None, :])  # (E, i, j, M)
+    cost = jnp.max(jnp.where(defined[:, :, None, None], gap, 0.0), axis=1)  # (E, j, M)
+    if out_b is not None:
+        cost = jnp.maximum(cost, out_b)
+    return jnp.where(defined, pi, jnp.argmin(cost, axis=-1).astype(pi.dtype))
+
+
+def _map_distortions(DA, DB, maps, weights, out_b):
+    """(E,) distortions of full maps ``maps`` (E, n0) (indices into B's samples)."""
+    dis = jnp.max(weights * jnp.abs(DA - DB[maps[:, :, None], maps[:, None, :]]), axis=(1, 2))
+    if out_b is not None:
+        dis = jnp.maximum(dis, jnp.max(jnp.take_along_axis(out_b[None], maps[:, :, None], axis=2)[..., 0], axis=1))
+    return dis
+
+
+INIT_METHODS = ("auto", "exhaustive", "greedy", "both")
+EXHAUSTIVE_LIMIT = 100_000  # "auto" searches the K^n0 maps exhaustively up to this many
+
+
+def init_method(method: str, n0: int, k: int) -> str:
+    """The search used for ``method`` ("auto": both searches pooled up to EXHAUSTIVE_LIMIT
+    maps, else greedy alone)."""
+    if method not in INIT_METHODS:
+        raise ValueError(f"init must be one of {INIT_METHODS}, got {method!r}")
+    if method == "auto":
+        return "both" if k**n0 <= EXHAUSTIVE_LIMIT else "greedy"
+    return method
+
+
+def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256, n_maps: int = 2, parts=None, hists=None, method: str = "exhaustive"):
+    """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
+
+    ``method``: "exhaustive" (the global minimum over all K^n0 maps, vmapped) or "greedy"
+    (the paper's pairing, merging and completion, §6.5: O(n0⁴) work, any n0).
+    Returns (n_maps, n0) vertex indices of B (n_maps ≤ 4): the best orientation-preserving and
+    orientation-reversing maps (among the ``n_top`` best, or among the greedy completions),
+    then for each orientation the best map that differs from it in at least half of the images
+    (repeats where none exists), and their (n_maps,) distortions max_ij |d_A(s_i, s_j) − d_B(π_i, π_j)|.
+
+    ``parts`` (m_a (≥ n0,), m_b (N_B,), D, field_a (V_A,), field_b (V_B,)), optional: part
+    descriptors and the fuzzy distortion of eq. 19, max{m_i m_j |d_A − d_B|, D m_i (1 − m_b(π_i))}.
+    ``hists``: the pair's ``descriptors`` (A's, B's), if already computed.
+    """
+    if hists is None:
+        hists = descriptors(A, B, radius_fraction, bins, (None, None) if parts is None else parts[3:])
+    cand = candidates(hists[0][:n0], hists[1], k)  # (n0, k)
+    DA = A.sample_geodesics()[:n0, :n0]
+    DB = B.sample_geodesics()
+    m_a = jnp.ones(n0, DA.dtype) if parts is None else parts[0][:n0]
+    weights = m_a[:, None] * m_a
+    DC = DB[cand[:, :, None, None], cand[None, None, :, :]]  # (n0, k, n0, k) d_B between candidates
+    # Weighted terms m_i m_j |d_A − d_B| = |m_i m_j d_A − m_i m_j d_B|: scale both matrices.
+    DA_w, DC_w = weights * DA, weights[:, None, :, None] * DC
+    single = out_b = None
+    if parts is not None:  # out-of-part terms D m_i (1 − m_b(π_i)) (n0, k) and over all of B's samples (n0, M)
+        m_b, D = parts[1], parts[2]
+        single, out_b = D * m_a[:, None] * (1 - m_b[cand]), D * m_a[:, None] * (1 - m_b[None, :])
+    if method not in ("exhaustive", "greedy", "both"):
+        raise ValueError(f"unknown initial search {method!r}")
+    pools = []
+    if method in ("exhaustive", "both"):
+        corr, dis = _exhaustive(DA_w, DC_w, single, n_top)
+        pools.append((cand[jnp.arange(n0)[None, :], corr], dis))  # (C, n0) indices into B's samples
+    if method in ("greedy", "both"):
+        maps = _complete(_greedy(DA_w, DC_w, single)[0], cand, DA, DB, weights, out_b)
+        pools.append((maps, _map_distortions(DA, DB, maps, weights, out_b)))
+    maps, dis = (jnp.concatenate(x) for x in zip(*pools))
+    chosen = _orientation_choice(A, B, maps, dis, n_maps)
+    return B.samples[maps[chosen]], dis[chosen]
