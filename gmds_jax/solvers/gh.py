@@ -4,7 +4,7 @@ Two embeddings f: S_N → T(Q) and g: Q_M → T(S), coupled by the mixed term
 |d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating Gauss-Seidel sweeps
 (``embedding.sweep``) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
 schedule, over a farthest-point multiresolution hierarchy (§6.4) started from the
-exhaustive discrete initialisation (§6.5).  Everything is one pure function of two
+discrete initialisation (§6.5, exhaustive and greedy).  Everything is one pure function of two
 ``Sampled`` shapes: jit-compiled, vmappable over pairs, with static options.
 """
 
