@@ -23,8 +23,8 @@ from .losses import check_loss
 from .problems import Sampled, bucket_size, pad_sampled, sampled
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
-from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.init import init_method
+from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
 __all__ = [

@@ -44,8 +44,8 @@ class GMDSOptions:
         sweeps: Gauss-Seidel sweeps per round.
       mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
       reflections: also refine the best orientation-reversing initial map, keep the better.
-      hypotheses: initial maps refined through the coarse levels (4, default: per orientation the
-        best and a second, different map; 2: the best per orientation); the best goes on.
+      hypotheses: initial maps refined together (4, default: per orientation the best and a
+        second, different map; 2: the best per orientation); the best goes on.
       hypothesis_levels: how many levels all hypotheses go through before the best one goes on
         alone (default 2: with levels 6, 12, 24, 50 the best after 12 goes on; None: all but the
         last).
