@@ -160,10 +160,17 @@ def test_discrete_maps_report_their_own_distortion(pair, method):
         assert float(d) == pytest.approx(np.abs(DA - DB[np.ix_(pi, pi)]).max(), abs=1e-5)
 
 
-def test_pooled_search_is_at_least_as_good_as_either(pair):
+def test_pooled_search_keeps_the_better_of_both_per_orientation(pair):
+    """The best orientation-preserving and -reversing maps of the pool are the better of the
+    two searches' — on cases where each search wins somewhere, so dropping either pool fails."""
     _, _, (A, B) = pair
-    best = {m: float(jnp.min(_discrete_maps(A, B, 6, 4, method=m)[1])) for m in ("exhaustive", "greedy", "both")}
-    assert best["both"] == pytest.approx(min(best["exhaustive"], best["greedy"]), abs=1e-6), best
+    wins = {"exhaustive": False, "greedy": False}
+    for n0 in (5, 6):
+        dis = {m: np.asarray(_discrete_maps(A, B, n0, 4, method=m)[1]) for m in ("exhaustive", "greedy", "both")}
+        np.testing.assert_allclose(dis["both"], np.minimum(dis["exhaustive"], dis["greedy"]), atol=1e-6)
+        wins["exhaustive"] |= bool(np.any(dis["exhaustive"] < dis["greedy"] - 1e-3))
+        wins["greedy"] |= bool(np.any(dis["greedy"] < dis["exhaustive"] - 1e-3))
+    assert all(wins.values()), wins
 
 
 def test_greedy_search_handles_many_initial_points(pair):
@@ -176,13 +183,26 @@ def test_greedy_search_handles_many_initial_points(pair):
 
 
 def test_initialisation_options_are_validated():
-    assert gmds_options(init_points=10).init == "auto"  # auto → greedy beyond 10^5 maps
+    from gmds_jax.solvers.init import init_method
+
+    assert gmds_options(init_points=10).init == "auto"
+    assert init_method("auto", 10, 5) == "greedy" and init_method("auto", 6, 5) == "both"  # 10^5 maps
     with pytest.raises(ValueError, match="init must be one of"):
         gmds_options(init="random")
     with pytest.raises(ValueError, match="greedy"):
         gmds_options(init="exhaustive", init_points=10)
     with pytest.raises(ValueError, match="hypothesis_levels"):
         gmds_options(hypothesis_levels=0)
+
+
+def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_levels(pair):
+    """With one initial map, refining levels 6 and 12 vmapped or the 12 alone afterwards is the
+    same computation."""
+    _, _, (A, B) = pair
+    base = dict(rounds=2, coarse_rounds=2, reflections=False)
+    solve = jax.jit(gh.solve_gh, static_argnames="opts")
+    d = [float(solve(A, B, opts=gj.GMDSOptions(hypothesis_levels=h, **base)).distance) for h in (1, None)]
+    assert d[0] == pytest.approx(d[1], rel=1e-5), d
 
 
 def test_levels():

@@ -21,7 +21,7 @@ from ..losses import LINF_SCHEDULE, irls_weights, rho
 from ..problems import Sampled
 from .embedding import MeshPoints, place_at_vertices, point_to_point, sweep, vertex_to_points
 from .embedding import field as vertex_field
-from .init import best_discrete_maps, descriptors, init_method
+from .init import best_discrete_maps, descriptors
 
 __all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
@@ -284,9 +284,8 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: P
         part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)
         part_ba = (parts.m_b, parts.m_a, parts.D, parts.field_b, parts.field_a)
     h_a, h_b = descriptors(A, B, opts.descriptor_radius, opts.descriptor_bins, (None, None) if parts is None else (parts.field_a, parts.field_b))
-    method = init_method(opts.init, n0, opts.candidates)
-    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab, hists=(h_a, h_b), method=method)
-    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=method)
+    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab, hists=(h_a, h_b), method=opts.init)
+    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init)
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)

@@ -96,7 +96,7 @@ def _exhaustive(DA, DC, single, n_top: int):
             shape[ax] = k
         return table.reshape(shape)
 
-    # The maps are the grid C_1 × ... × C_n0 (row-major, as ``combos``): the distortion of pair
+    # The maps are the grid C_1 × ... × C_n0 (row-major): the distortion of pair
     # (i, j) is a (k, k) table broadcast along axes i and j; the max over pairs needs no gather.
     dis = jnp.zeros((k,) * n0, DA.dtype)
     for i, j in itertools.combinations(range(n0), 2):
@@ -106,8 +106,7 @@ def _exhaustive(DA, DC, single, n_top: int):
             dis = jnp.maximum(dis, along(single[i], (i,)))
     dis = dis.reshape(-1)
     top = jax.lax.top_k(-dis, min(n_top, dis.shape[0]))[1]
-    combos = jnp.asarray(np.array(list(itertools.product(range(k), repeat=n0)), np.int32))  # (k^n0, n0)
-    return combos[top], dis[top]
+    return jnp.stack(jnp.unravel_index(top, (k,) * n0), axis=1), dis[top]
 
 
 def _partial_distortions(DA, DC, single, corr):
@@ -156,7 +155,7 @@ def _merge(corr, dis, DA, DC, single):
 def _greedy(DA, DC, single, max_size: int = 16):
     """Hierarchical greedy matching on F_init (§6.5): pairing, merging into 4-, 8-, ...
     point correspondences (up to ``max_size`` points and n0).  Returns the last level's
-    partial maps (E, n0) (candidate indices, −1 outside the domain) and their distortions."""
+    partial maps (E, n0): candidate indices, −1 outside the domain."""
     n0, k = DC.shape[:2]
     # Pairing (step 1): for every pair of coarse points (i, j) the best images in C_i × C_j.
     pairs = np.array(list(itertools.combinations(range(n0), 2)), np.int32)  # (P, 2)
@@ -173,7 +172,7 @@ def _greedy(DA, DC, single, max_size: int = 16):
     while 2 * size <= min(n0, max_size) and corr.shape[0] >= 2:
         corr, dis = _merge(corr, dis, DA, DC, single)
         size *= 2
-    return corr, dis
+    return corr
 
 
 def _complete(corr, cand, DA, DB, weights, out_b):
@@ -218,8 +217,9 @@ def init_method(method: str, n0: int, k: int) -> str:
 def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256, n_maps: int = 2, parts=None, hists=None, method: str = "exhaustive"):
     """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
 
-    ``method``: "exhaustive" (the global minimum over all K^n0 maps, vmapped) or "greedy"
-    (the paper's pairing, merging and completion, §6.5: O(n0⁴) work, any n0).
+    ``method``: "exhaustive" (the global minimum over all K^n0 maps, vmapped), "greedy"
+    (the paper's pairing, merging and completion, §6.5: O(n0⁴) work, any n0), "both" (pooled)
+    or "auto" (``init_method``).
     Returns (n_maps, n0) vertex indices of B (n_maps ≤ 4): the best orientation-preserving and
     orientation-reversing maps (among the ``n_top`` best, or among the greedy completions),
     then for each orientation the best map that differs from it in at least half of the images
@@ -240,17 +240,16 @@ def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction:
     # Weighted terms m_i m_j |d_A − d_B| = |m_i m_j d_A − m_i m_j d_B|: scale both matrices.
     DA_w, DC_w = weights * DA, weights[:, None, :, None] * DC
     single = out_b = None
-    if parts is not None:  # out-of-part terms D m_i (1 − m_b(π_i)) (n0, k) and over all of B's samples (n0, M)
-        m_b, D = parts[1], parts[2]
-        single, out_b = D * m_a[:, None] * (1 - m_b[cand]), D * m_a[:, None] * (1 - m_b[None, :])
-    if method not in ("exhaustive", "greedy", "both"):
-        raise ValueError(f"unknown initial search {method!r}")
+    if parts is not None:  # out-of-part terms D m_i (1 − m_b(q)) over B's samples (n0, M), and at the candidates (n0, k)
+        out_b = parts[2] * m_a[:, None] * (1 - parts[1][None, :])
+        single = jnp.take_along_axis(out_b, cand, axis=1)
+    method = init_method(method, n0, k)
     pools = []
     if method in ("exhaustive", "both"):
         corr, dis = _exhaustive(DA_w, DC_w, single, n_top)
         pools.append((cand[jnp.arange(n0)[None, :], corr], dis))  # (C, n0) indices into B's samples
     if method in ("greedy", "both"):
-        maps = _complete(_greedy(DA_w, DC_w, single)[0], cand, DA, DB, weights, out_b)
+        maps = _complete(_greedy(DA_w, DC_w, single), cand, DA, DB, weights, out_b)
         pools.append((maps, _map_distortions(DA, DB, maps, weights, out_b)))
     maps, dis = (jnp.concatenate(x) for x in zip(*pools))
     chosen = _orientation_choice(A, B, maps, dis, n_maps)
