@@ -27,7 +27,7 @@ from ._exported import folder as exported_folder
 __all__ = ["jit", "compiler_options", "MAX_PROGRAMS", "programs_in_memory"]
 
 #: compiled solver programs kept in memory before JAX's caches are cleared.
-MAX_PROGRAMS = 24
+MAX_PROGRAMS = 8
 
 _ENTRY_POINTS: list = []  # every ``_Jitted``, to count their programs
 

@@ -1,8 +1,8 @@
 """Coupled GMDS for the Gromov-Hausdorff distance (§6.3-6.6, eq. 38-40).
 
 Two embeddings f: S_N → T(Q) and g: Q_M → T(S), coupled by the mixed term
-|d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating Gauss-Seidel sweeps
-(``embedding.sweep``) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
+|d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating sweeps (``embedding.sweep``:
+all points' block steps at once under an exact line search, then face hops) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
 schedule, over a farthest-point multiresolution hierarchy (§6.4) started from the
 discrete initialisation (§6.5, exhaustive and greedy).  Everything is one pure function of two
 ``Sampled`` shapes: jit-compiled, vmappable over pairs, with static options.
@@ -40,7 +40,7 @@ class GMDSOptions:
         combination of them) or "auto" (default: "both" up to 10⁵ maps, else "greedy").
       descriptor_radius: R' as a fraction of the larger diameter; descriptor_bins: histogram bins.
       rounds: IRLS rounds at full resolution, coarse_rounds at the coarser levels;
-        sweeps: Gauss-Seidel sweeps per round.
+        sweeps: sweeps (joint block step + hops) per map per round.
       mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
       reflections: also refine the best orientation-reversing initial map, keep the better.
       hypotheses: initial maps refined together (4, default: per orientation the best and a
