@@ -23,8 +23,8 @@ N ≥ 100 uses ``--pairs-large`` pairs.  Then time per pair vs batch size at N =
 With ``--matrix-folder`` (e.g. ../shared/data/tari1000), what a user waits for: the whole
 ``gmds-jax matrix`` command on the first ``--matrix-shapes`` images of the folder (every
 k-th file, so several classes), in fresh processes, first with an empty compilation cache
-(cold: everything compiles) and then again (warm: compiled programs come from the persistent
-cache), with each run's wall time and peak RSS (the child's ``ru_maxrss``); against POT's exact
+(cold: everything compiles and meshes) and then again (warm: compiled programs and meshes come
+from the persistent caches; geodesics are recomputed), with each run's wall time and peak RSS (the child's ``ru_maxrss``); against POT's exact
 GW over all pairs of the same 50-sample unit-area geodesic matrices (its solve time only:
 meshing and geodesics not counted for POT).
 """
@@ -100,7 +100,7 @@ def pot_runner(Cs, ps, ia, ib):
 
 
 def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> None:
-    """``gmds-jax matrix`` in fresh processes (cold, then warm compilation cache) against POT."""
+    """``gmds-jax matrix`` in fresh processes (cold, then warm caches) against POT."""
     paths = gj.datasets.image_paths(folder)
     step = max(1, len(paths) // n_shapes)
     chosen = paths[::step][:n_shapes]
@@ -109,7 +109,7 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
         os.makedirs(sub)
         for p in chosen:
             os.symlink(os.path.abspath(p), os.path.join(sub, os.path.basename(p)))
-        env = {**os.environ, "GMDS_JAX_COMPILATION_CACHE": os.path.join(tmp, "xla"), "MPLBACKEND": "Agg"}
+        env = {**os.environ, "GMDS_JAX_COMPILATION_CACHE": os.path.join(tmp, "xla"), "GMDS_JAX_MESH_CACHE": os.path.join(tmp, "meshes"), "MPLBACKEND": "Agg"}
         env.pop("JAX_COMPILATION_CACHE_DIR", None)
         # The command, in a fresh interpreter that reports its own peak RSS (kB) when done.
         runner = (

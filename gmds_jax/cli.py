@@ -331,7 +331,12 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gmds-jax", description="Non-rigid 2-D shape analysis (GMDS, Gromov-Hausdorff, partial similarity) in JAX.")
+    parser = argparse.ArgumentParser(
+        prog="gmds-jax",
+        description="Non-rigid 2-D shape analysis (GMDS, Gromov-Hausdorff, partial similarity) in JAX.",
+        epilog="Caches (per user, under ~/.cache/gmds_jax): compiled solvers (GMDS_JAX_COMPILATION_CACHE=DIR or off) "
+        "and meshes of image files (GMDS_JAX_MESH_CACHE=DIR or off); a second run over the same files compiles and meshes nothing.",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("shape", help="mesh a silhouette, report it and optionally plot mesh, samples and a geodesic field")

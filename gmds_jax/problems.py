@@ -71,6 +71,11 @@ class Sampled(eqx.Module):
         kept apart because every solver step reads them).
       measure: (N,) Voronoi areas of the samples divided by the area (sums to 1).
       area, diameter: () the shape's area and largest inner distance.
+      ball_distances: (N, V) each sample's distances to all vertices in ascending order (inf
+        for padding); ball_area, ball_moment: (N, V) cumulative sums over that order of the
+        vertices' area fractions a_v / area and of a_v / area · d (padding: never read).  Any
+        area-weighted histogram of a sample's distances is then a few differences of these
+        at the bin edges (``solvers.init.histograms_from_balls``): no scatter per pair.
     """
 
     vertices: Float[Array, "V 2"]
@@ -85,6 +90,9 @@ class Sampled(eqx.Module):
     measure: Float[Array, " N"]
     area: Float[Array, ""]
     diameter: Float[Array, ""]
+    ball_distances: Float[Array, "N V"]
+    ball_area: Float[Array, "N V"]
+    ball_moment: Float[Array, "N V"]
 
     @property
     def n_samples(self) -> int:
@@ -119,6 +127,16 @@ def _farthest_points(D: np.ndarray, n: int, start: int) -> np.ndarray:
     return samples
 
 
+def _balls(to_samples: np.ndarray, area_fractions: np.ndarray, dtype):
+    """``Sampled.ball_*``: sorted rows of ``to_samples.T`` and their cumulative sums (float64
+    on the host, so the differences taken per pair lose nothing to float32 accumulation)."""
+    rows = to_samples.T.astype(np.float64)  # (N, V)
+    order = np.argsort(rows, axis=1, kind="stable")
+    dist = np.take_along_axis(rows, order, 1)
+    w = area_fractions.astype(np.float64)[order]
+    return dist.astype(dtype), np.cumsum(w, axis=1).astype(dtype), np.cumsum(w * dist, axis=1).astype(dtype)
+
+
 def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) -> Sampled:
     """Prepare ``shape`` for GMDS with ``n_samples`` farthest-point samples (host).
 
@@ -145,6 +163,8 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     cells = np.argmin(D[samples], axis=0)  # Voronoi cells (``voronoi_areas``)
     mu = np.bincount(cells, weights=areas, minlength=len(samples))
     scaled = D if s == 1.0 else D * dtype.type(s)
+    to_samples = scaled[:, samples]
+    ball_distances, ball_area, ball_moment = _balls(to_samples, areas / areas.sum(dtype=np.float64), dtype)
     return Sampled(
         vertices=jax.device_put(np.asarray(shape.vertices, dtype) * dtype.type(s)),
         faces=jax.device_put(faces.astype(np.int32)),
@@ -154,10 +174,13 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
         areas=jax.device_put(areas * dtype.type(s * s)),
         valid=jax.device_put(np.ones(V, bool)),
         samples=jax.device_put(samples),
-        to_samples=jax.device_put(scaled[:, samples]),
+        to_samples=jax.device_put(to_samples),
         measure=jax.device_put((mu / mu.sum()).astype(dtype)),
         area=jax.device_put(areas.sum(dtype=dtype) * dtype.type(s * s)),
         diameter=jax.device_put(np.asarray(shape.diameter, dtype) * dtype.type(s)),
+        ball_distances=jax.device_put(ball_distances),
+        ball_area=jax.device_put(ball_area),
+        ball_moment=jax.device_put(ball_moment),
     )
 
 
@@ -171,10 +194,11 @@ def bucket_size(n: int, step: int, per_octave: int = 8) -> int:
 
 def _padding(dv: int, df: int, dw: int) -> dict:
     """How each padded field of ``Sampled`` grows: field → (pad widths, fill value)."""
-    rows_v, rows_f = [(0, dv), (0, 0)], [(0, df), (0, 0)]
+    rows_v, rows_f, cols_v = [(0, dv), (0, 0)], [(0, df), (0, 0)], [(0, 0), (0, dv)]
     return {
         "vertices": (rows_v, 0), "faces": (rows_f, 0), "neighbors": (rows_f, -1), "fan": ([(0, dv), (0, dw)], -1),
         "geodesics": ([(0, dv), (0, dv)], 0), "areas": ([(0, dv)], 0), "valid": ([(0, dv)], False), "to_samples": (rows_v, 0),
+        "ball_distances": (cols_v, np.inf), "ball_area": (cols_v, 0), "ball_moment": (cols_v, 0),
     }  # fmt: skip
 
 

@@ -1,5 +1,21 @@
+import os
+
 import numpy as np
 import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _mesh_cache_in_a_temporary_folder(tmp_path_factory):
+    """Tests store meshes in their own folder, not the user's cache."""
+    from gmds_jax.preprocess import mesh_cache
+
+    previous = os.environ.get(mesh_cache.ENV)
+    os.environ[mesh_cache.ENV] = str(tmp_path_factory.mktemp("meshes"))
+    yield
+    if previous is None:
+        os.environ.pop(mesh_cache.ENV, None)
+    else:
+        os.environ[mesh_cache.ENV] = previous
 
 
 def regular_polygon(n: int, radius: float = 1.0, center=(0.0, 0.0), phase: float = 0.0) -> np.ndarray:

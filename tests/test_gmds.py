@@ -301,3 +301,22 @@ def test_line_search_finds_the_quartic_minimum_on_the_unit_interval(seed):
         assert phi(1.0) <= 0.75 * best + 1e-9
     else:
         assert phi(t) <= best + 1e-6 * (abs(best) + 1e-9)
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.6, 1.0, 1.5])
+def test_histograms_from_balls_are_the_tent_binning(pair, fraction):
+    """The sorted-ball histograms (descriptors without vertex weights) equal the tent binning
+    of all the samples' distances (float64 reference), padded or not, at radii inside and
+    beyond the shape (to float32 rounding of the cumulative sums: bins hold ~1e-2)."""
+    from gmds_jax.problems import pad_sampled
+    from gmds_jax.solvers.init import histograms_from_balls
+
+    _, _, (A, _) = pair
+    radius, bins = fraction * float(A.diameter), 16
+    d = np.asarray(A.to_samples, np.float64).T / radius * (bins - 1)
+    w = np.where(d <= bins - 1, np.asarray(A.areas, np.float64) / float(A.area), 0.0)
+    want = np.einsum("pv,pvb->pb", w, np.maximum(0.0, 1.0 - np.abs(d[:, :, None] - np.arange(bins))))
+    V, F, W = A.vertices.shape[0], A.faces.shape[0], A.fan.shape[1]
+    for X in (A, pad_sampled(A, V + 37, F + 5, W + 1)):
+        got = np.asarray(jax.jit(histograms_from_balls, static_argnums=2)(X, jnp.asarray(radius, X.ball_distances.dtype), bins))
+        np.testing.assert_allclose(got, want, atol=4e-6)

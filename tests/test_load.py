@@ -129,3 +129,52 @@ def test_hole_outside_outer_ring():
     square = np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]])
     with pytest.raises(ValueError, match="outside the outer ring"):
         gj.load_shape([square, square + 20], n_vertices=100)
+
+
+def test_mesh_cache_reuses_meshes_of_unchanged_files(tmp_path, monkeypatch):
+    """A second load of the same file with the same options reads the stored mesh (no
+    meshing, same Shape, warnings raised again); other options or edited bytes mesh anew;
+    a damaged cache file is rewritten; GMDS_JAX_MESH_CACHE=off stores nothing."""
+    from gmds_jax.preprocess import mesh_cache, shape
+
+    monkeypatch.setenv(mesh_cache.ENV, str(tmp_path / "meshes"))
+    mask = np.zeros((90, 120), bool)
+    mask[20:70, 10:50] = True
+    mask[30:50, 80:100] = True  # a second, smaller component: a warning
+    path = tmp_path / "two.png"
+    Image.fromarray((~mask * 255).astype(np.uint8)).save(path)
+    calls = []
+    real = shape.triangulate_polygon
+    monkeypatch.setattr(shape, "triangulate_polygon", lambda *a: calls.append(1) or real(*a))
+
+    with pytest.warns(UserWarning, match="component"):
+        first = gj.load_shape(path, n_vertices=200)
+    with pytest.warns(UserWarning, match="component"):
+        again = gj.load_shape(path, n_vertices=200)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(np.asarray(first.vertices), np.asarray(again.vertices))
+    np.testing.assert_array_equal(np.asarray(first.geodesics), np.asarray(again.geodesics))
+
+    with pytest.warns(UserWarning):
+        gj.load_shape(path, n_vertices=300)  # other options: meshed
+    assert len(calls) == 2
+    for f in (tmp_path / "meshes").iterdir():
+        f.write_bytes(b"damaged")
+    with pytest.warns(UserWarning):
+        gj.load_shape(path, n_vertices=200)  # unreadable cache file: meshed and rewritten
+    assert len(calls) == 3
+    with pytest.warns(UserWarning):
+        gj.load_shape(path, n_vertices=200)
+    assert len(calls) == 3
+
+    mask[60:80, 60:70] = True  # edited image: meshed anew
+    Image.fromarray((~mask * 255).astype(np.uint8)).save(path)
+    with pytest.warns(UserWarning):
+        gj.load_shape(path, n_vertices=200)
+    assert len(calls) == 4
+
+    monkeypatch.setenv(mesh_cache.ENV, "off")
+    with pytest.warns(UserWarning):
+        gj.load_shape(path, n_vertices=200, cache=True)
+    assert len(calls) == 5
+    assert mesh_cache.mesh_cache_dir() is None

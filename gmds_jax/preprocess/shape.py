@@ -11,6 +11,7 @@ import numpy as np
 from ..geometry.geodesics import DEFAULT_METHOD, geodesic_matrix
 from ..geometry.mesh import Shape, face_neighbors, vertex_areas
 from .io import binarize, read_image
+from .mesh_cache import cached_mesh
 from .polygon import mask_to_polygon, validate_polygon
 from .triangulate import triangle_angles, triangulate_polygon
 
@@ -96,6 +97,7 @@ def load_shape(
     on_multiple: str = "warn",
     geodesic_method: str = DEFAULT_METHOD,
     dtype=jnp.float32,
+    cache: bool = True,
 ) -> Shape:
     """Load a silhouette as a triangulated ``Shape`` with its inner geodesic distances.
 
@@ -113,19 +115,22 @@ def load_shape(
       on_multiple: several components → ``"warn"`` (default; the largest is kept), ``"error"``
         or ``"ignore"``.
       geodesic_method: ``"exact"`` (default) or ``"marching"``, see ``geodesic_matrix``.
+      cache: for an image file, keep its mesh on disk and reuse it when the same file is
+        loaded with the same options again (``gmds_jax.preprocess.mesh_cache``; the folder and
+        an off switch are set by ``GMDS_JAX_MESH_CACHE``).  Geodesics are always computed.
 
     Raises ``ValueError`` naming the problem for bad input (missing/unreadable file, empty or
     full mask, too small a shape, degenerate or self-intersecting polygon, bad n_vertices).
     """
     if isinstance(n_vertices, bool) or not isinstance(n_vertices, (int, np.integer)):
         raise ValueError(f"n_vertices must be an integer, got {n_vertices!r}")
-    rings = source_to_polygon(
-        source,
-        threshold=threshold,
-        foreground=foreground,
-        simplify_tolerance=simplify_tolerance,
-        min_hole_area=min_hole_area,
-        on_multiple=on_multiple,
-    )
-    vertices, faces = triangulate_polygon(rings, int(n_vertices))
+    meshing = dict(threshold=threshold, foreground=foreground, simplify_tolerance=simplify_tolerance, min_hole_area=min_hole_area, on_multiple=on_multiple)
+
+    def build():
+        return triangulate_polygon(source_to_polygon(source, **meshing), int(n_vertices))
+
+    if cache and isinstance(source, (str, os.PathLike)) and os.path.isfile(source):
+        vertices, faces = cached_mesh(source, dict(meshing, n_vertices=int(n_vertices)), build)
+    else:
+        vertices, faces = build()
     return shape_from_mesh(vertices, faces, geodesic_method=geodesic_method, dtype=dtype)

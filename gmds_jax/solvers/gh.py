@@ -98,7 +98,8 @@ def levels_for(n: int, n0: int) -> tuple[int, ...]:
 
 
 def _prefix(X: Sampled, n: int) -> Sampled:
-    return eqx.tree_at(lambda x: (x.samples, x.to_samples, x.measure), X, (X.samples[:n], X.to_samples[:, :n], X.measure[:n]))
+    fields = lambda x: (x.samples, x.to_samples, x.measure, x.ball_distances, x.ball_area, x.ball_moment)  # noqa: E731
+    return eqx.tree_at(fields, X, (X.samples[:n], X.to_samples[:, :n], X.measure[:n], X.ball_distances[:n], X.ball_area[:n], X.ball_moment[:n]))
 
 
 def _residuals(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field):

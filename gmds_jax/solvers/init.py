@@ -22,7 +22,7 @@ import numpy as np
 
 from ..problems import Sampled
 
-__all__ = ["histograms", "descriptors", "candidates", "best_discrete_maps"]
+__all__ = ["histograms", "histograms_from_balls", "descriptors", "candidates", "best_discrete_maps"]
 
 
 def histograms(X: Sampled, distances, radius, bins: int, vertex_weights=None):
@@ -45,12 +45,45 @@ def histograms(X: Sampled, distances, radius, bins: int, vertex_weights=None):
     return hist[:, :bins]
 
 
+def histograms_from_balls(X: Sampled, radius, bins: int):
+    """(N, bins) ``histograms`` of all of X's samples (no vertex weights) from the sorted
+    distances and cumulative sums of ``Sampled.ball_*``: the tent binning is piecewise linear
+    in the distance, so each bin is two differences of cumulative sums at the bin edges, found
+    by binary search (O(N · bins · log V) per shape instead of a scatter of N · V weights)."""
+    s = (bins - 1) / radius  # bin coordinate x = s · d
+    edges = jnp.arange(bins, dtype=X.ball_distances.dtype) / s  # x = 0, 1, ..., bins - 1
+
+    def row(dist, area, moment):
+        # k_j: entries with x < j (the last edge: x ≤ bins − 1, the ball's closed boundary);
+        # sums are read only below k_j ≤ the real vertices, never in the padding.
+        k = jnp.concatenate([
+            jnp.searchsorted(dist, edges[:-1], side="left", method="scan"),
+            jnp.searchsorted(dist, radius[None], side="right", method="scan"),
+        ])  # fmt: skip
+        below = lambda t: jnp.where(k > 0, t[jnp.maximum(k - 1, 0)], 0.0)  # noqa: E731 - Σ over entries < k_j
+        a, m = below(area), s * below(moment)
+        mass, mom = a[1:] - a[:-1], m[1:] - m[:-1]  # over x ∈ [j, j + 1), j = 0 .. bins − 2
+        b = jnp.arange(bins - 1, dtype=mass.dtype)
+        falling = (b + 1) * mass - mom  # Σ w (j + 1 − x): into bin j
+        rising = mom - b * mass  # Σ w (x − j): into bin j + 1
+        zero = jnp.zeros(1, mass.dtype)
+        return jnp.concatenate([falling, zero]) + jnp.concatenate([zero, rising])
+
+    return jax.vmap(row)(X.ball_distances, X.ball_area, X.ball_moment)
+
+
 def descriptors(A: Sampled, B: Sampled, radius_fraction: float, bins: int, fields=(None, None)):
     """(N_A, bins), (N_B, bins) descriptors of all samples of A and B (§6.5): histograms in the
     R'-ball, R' = ``radius_fraction`` × the larger diameter (of the parts when ``fields``,
     per-vertex memberships of A and B, are given).  Both directions of a pair share them."""
     radius = radius_fraction * jnp.maximum(A.diameter, B.diameter)
-    return histograms(A, A.to_samples.T, radius, bins, fields[0]), histograms(B, B.to_samples.T, radius, bins, fields[1])
+
+    def one(X, field):
+        if field is None:
+            return histograms_from_balls(X, radius, bins)
+        return histograms(X, X.to_samples.T, radius, bins, field)
+
+    return one(A, fields[0]), one(B, fields[1])
 
 
 def candidates(ha, hb, k: int):

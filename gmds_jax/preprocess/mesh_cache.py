@@ -1,0 +1,97 @@
+"""Meshes of image files kept on disk, so that a second run over a folder skips meshing.
+
+Reading, binarising, tracing and triangulating a silhouette takes ~0.2 s per image on a
+CPU, most of a ``gmds-jax matrix`` run's preparation; the geodesics are recomputed (tens of
+ms, exact) because they are V² numbers (4 MB at 1000 vertices) where the mesh is a few KB.
+``load_shape`` looks an image file up by the SHA-256 of its bytes, the meshing options and a
+hash of the meshing code, so an edited image, other options or another library version mesh
+anew.  Warnings raised while meshing (e.g. several components) are stored and raised again.
+
+* ``GMDS_JAX_MESH_CACHE=/some/dir``: use that folder;
+* ``GMDS_JAX_MESH_CACHE=off`` (or ``0``, ``false``, ``no``, ``none``): no cache;
+* otherwise ``$XDG_CACHE_HOME/gmds_jax/meshes`` (default ``~/.cache/gmds_jax/meshes``).
+
+Files are written completely or not at all; one that does not read back is ignored and
+rewritten, and a folder that cannot be written costs only the caching.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import warnings
+
+import numpy as np
+
+from .._files import atomic_path
+
+__all__ = ["ENV", "mesh_cache_dir", "cached_mesh"]
+
+ENV = "GMDS_JAX_MESH_CACHE"
+_OFF = {"0", "off", "false", "no", "none", "disabled"}
+
+
+def mesh_cache_dir() -> str | None:
+    """The folder in use (``ENV``, else the per-user default), or None when off."""
+    setting = os.environ.get(ENV, "").strip()
+    if setting.lower() in _OFF:
+        return None
+    if setting:
+        return os.path.abspath(os.path.expanduser(setting))
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "gmds_jax", "meshes")
+
+
+@functools.cache
+def _code_digest() -> str:
+    """Hash of the code that turns an image into a mesh."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256()
+    for name in sorted(os.listdir(here)):
+        if name.endswith(".py"):
+            with open(os.path.join(here, name), "rb") as fh:
+                h.update(name.encode() + fh.read())
+    return h.hexdigest()
+
+
+def _key(path: str, options: dict) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    h.update(repr(sorted(options.items())).encode() + _code_digest().encode())
+    return h.hexdigest()
+
+
+def cached_mesh(path, options: dict, build):
+    """``build()`` → (vertices (V, 2) float64, faces (F, 3) int), through the cache for the
+    image file ``path`` meshed with ``options`` (a dict of plain values).  Without a cache
+    folder, or for a file that cannot be read, it is just ``build()``."""
+    folder = mesh_cache_dir()
+    if folder is None:
+        return build()
+    try:
+        file = os.path.join(folder, _key(os.fspath(path), options) + ".npz")
+    except OSError:  # unreadable file: let build() raise its own error
+        return build()
+    try:
+        with np.load(file, allow_pickle=False) as z:
+            vertices, faces, messages = z["vertices"], z["faces"], [str(m) for m in z["warnings"]]
+        for message in messages:
+            warnings.warn(message, stacklevel=3)
+        return vertices, faces
+    except Exception:  # absent, truncated or from another format: mesh (again)
+        pass
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vertices, faces = build()
+    for w in caught:  # raised as usual, and stored for the next load
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    try:
+        with atomic_path(file) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, vertices=vertices, faces=faces, warnings=np.array([str(w.message) for w in caught], dtype=str))
+    except OSError as err:
+        warnings.warn(f"gmds_jax: could not store a mesh in {folder}: {err}", stacklevel=3)
+    return vertices, faces
