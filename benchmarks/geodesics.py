@@ -1,6 +1,7 @@
 """All-pairs geodesics on the scikit-image horse: gmds_jax vs scipy Dijkstra and scikit-fmm.
 
     python benchmarks/geodesics.py [--sizes 500 1000 2500 5000] [--repeats 3] [--fmm-sources 60]
+        [--edge-targets 200 350 500] [--edge-vertices 2500] [--data FOLDER] [--data-count 2]
 
 For each mesh size, in the same run: time of the full V×V matrix (compiled, warm, median of
 ``--repeats``), its error against exact inner distances between the same vertices in the
@@ -10,6 +11,15 @@ the diameter), and peak memory.  Peers: ``scipy.sparse.csgraph.dijkstra`` on the
 computed and timed; the full-matrix time is that per-row time × V, marked "(extrapolated)").
 Memory: XLA's compiled buffer sizes (arguments + outputs + temporaries) for gmds_jax,
 tracemalloc's peak for the numpy/scipy peers.
+
+Second table: the exact method against Dijkstra as the polygon grows.  The exact method's
+cost grows with the boundary (visibility is tested against the edges that can cross each
+tile pair's corridor, bent paths through the reflex corners its points see), Dijkstra's
+does not; so for ``--edge-vertices`` vertices and each of ``--edge-targets`` boundary edge
+counts, the simplification tolerance that comes closest is picked on the horse and on
+``--data-count`` silhouettes from ``--data`` (any folder of mask images, upsampled 4× so
+that they have enough boundary), and both are timed warm in the same run (median of
+``--repeats``); the ratio is gmds_jax time ÷ Dijkstra time.
 """
 
 from __future__ import annotations
@@ -90,6 +100,10 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2500, 5000])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fmm-sources", type=int, default=60)
+    ap.add_argument("--edge-targets", type=int, nargs="*", default=[200, 350, 500], help="boundary edge counts (none: skip the table)")
+    ap.add_argument("--edge-vertices", type=int, default=2500)
+    ap.add_argument("--data", default=None, help="folder of silhouette images for the edge-count table")
+    ap.add_argument("--data-count", type=int, default=2)
     args = ap.parse_args()
 
     mask = binarize(skimage.data.horse())
@@ -124,6 +138,62 @@ def main():
         for name, t, mean, p99, mem in rows:
             print(f"{V:>5} {name:<26} {t:8.3f} {t / t_dij:10.2f} {100 * mean:10.3f} {100 * p99:9.3f} {mem:9.1f}")
         print()
+    if args.edge_targets:
+        edge_table(mask, args)
+
+
+def _sources(mask, args):
+    yield "horse", mask
+    if args.data:
+        import glob
+        import os
+        import warnings
+
+        from scipy.ndimage import zoom
+
+        from gmds_jax.preprocess.io import read_image
+
+        files = sorted(f for f in glob.glob(os.path.join(args.data, "*")) if not f.endswith((".txt", ".md")))
+        for path in files[:: max(1, len(files) // max(1, args.data_count))][: args.data_count]:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                m = binarize(read_image(path))
+            yield os.path.basename(path), zoom(m.astype(float), 4, order=1) > 0.5
+
+
+def edge_table(mask, args):
+    """Exact method ÷ Dijkstra at about ``--edge-vertices`` vertices, per boundary edge count."""
+    from gmds_jax.geometry.mesh import boundary_loops, face_neighbors, polygon_corners
+
+    print(f"exact geodesics vs Dijkstra by boundary size (~{args.edge_vertices} vertices, median of {args.repeats})")
+    header = f"{'shape':<22} {'tol px':>6} {'edges':>5} {'reflex':>6} {'V':>5} {'gmds s':>7} {'dijkstra s':>10} {'ratio':>6}"
+    print(header)
+    print("-" * len(header))
+    tols = np.geomspace(0.15, 4.0, 40)
+    for name, m in _sources(mask, args):
+        counts = {}
+        for tol in tols:
+            try:
+                rings, _ = mask_to_polygon(m, simplify_tolerance=tol, on_multiple="ignore")
+            except ValueError:
+                continue
+            counts[float(tol)] = (sum(map(len, rings)), rings)
+        used = set()
+        for target in args.edge_targets:
+            tol = min(counts, key=lambda t: abs(counts[t][0] - target))
+            n_corners, rings = counts[tol]
+            if tol in used or abs(n_corners - target) > 0.25 * target:
+                continue  # this shape has no polygon of about that size
+            used.add(tol)
+            try:
+                v, f = triangulate_polygon(rings, args.edge_vertices)
+            except ValueError:
+                continue
+            e, _, _, r = polygon_corners(v, boundary_loops(f, face_neighbors(f)))
+            g = edge_graph(v, f)
+            t_dij = median_time(lambda: dijkstra(g, directed=False), args.repeats)
+            t_gj = median_time(lambda: geo.geodesic_matrix((v, f), method="exact").block_until_ready(), args.repeats)
+            print(f"{name[:22]:<22} {tol:6.2f} {len(e):5d} {len(r):6d} {len(v):5d} {t_gj:7.3f} {t_dij:10.3f} {t_gj / t_dij:6.2f}", flush=True)
 
 
 def _method_memory(method, v, f):

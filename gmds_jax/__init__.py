@@ -6,6 +6,7 @@ IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial simila
 
 from . import datasets, metrics
 from ._cache import configure_compilation_cache
+from ._memory import release_freed_arrays
 from .distances import GHResult, ParetoResult, canonical_form, canonical_forms_distance, gromov_hausdorff, partial_similarity, smooth_distance
 from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, geodesic_matrix, voronoi_areas, voronoi_cells
 from .pairwise import pairwise_distances
@@ -18,6 +19,7 @@ __version__ = "0.1.0"
 
 #: the folder of JAX's persistent compilation cache (``gmds_jax._cache``), or None when off.
 COMPILATION_CACHE = configure_compilation_cache()
+release_freed_arrays()  # large freed arrays leave the process (``gmds_jax._memory``)
 
 __all__ = [
     "Shape",

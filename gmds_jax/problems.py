@@ -225,24 +225,44 @@ def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sa
     return dataclasses.replace(x, **padded)
 
 
+def _to_device(a: np.ndarray) -> jax.Array:
+    """A host array as a JAX array; on a CPU without a copy (the array is then owned by JAX
+    and must not be written to again)."""
+    if jax.default_backend() == "cpu" and a.flags.c_contiguous and a.ctypes.data % 64 == 0:
+        return jax.dlpack.from_dlpack(a)
+    return jax.device_put(a)
+
+
 def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False) -> Sampled:
     """The concrete shapes ``xs`` padded alike and stacked (host, numpy): every stacked array
-    is allocated once and filled in place, so the (K, V, V) geodesics cost one copy.  With
-    ``release`` the entries of the list ``xs`` are set to None as they are copied (their
-    arrays are freed unless referenced elsewhere)."""
+    is allocated once and filled in place.  With ``release`` the entries of the list ``xs`` are
+    set to None as they are copied (their arrays are freed unless referenced elsewhere): the
+    (K, V, V) geodesics are written into untouched memory row by row and handed to JAX without
+    a copy on a CPU, so memory holds about one copy of them at any time, not two."""
     out = {}
     for k, x in enumerate(xs):
         spec = _padding_for(x, n_vertices, n_faces, fan_width)
         for field in dataclasses.fields(x):
             a = np.asarray(getattr(x, field.name))
             widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
+            shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
             if field.name not in out:
-                shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
-                out[field.name] = np.full((len(xs),) + shape, fill, a.dtype)
-            out[field.name][(k, *(slice(0, d) for d in a.shape))] = a
+                out[field.name] = _aligned_empty((len(xs),) + shape, a.dtype)
+            row = out[field.name][k, ...]  # a view, also of a scalar field
+            row[...] = fill  # the padding (and the rows of an empty buffer) ...
+            row[tuple(slice(0, d) for d in a.shape)] = a  # ... then the shape's values
         if release:
             xs[k] = None
-    return Sampled(**{name: jax.device_put(a) for name, a in out.items()})
+    return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
+
+
+def _aligned_empty(shape, dtype) -> np.ndarray:
+    """An uninitialised array at a 64-byte boundary (its pages are committed as written)."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    raw = np.empty(n + 64, np.uint8)
+    offset = -raw.ctypes.data % 64
+    return raw[offset : offset + n].view(dtype).reshape(shape)
 
 
 def stack(xs):

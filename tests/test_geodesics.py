@@ -1,5 +1,7 @@
 """Geodesic matrices against analytic inner distances, invariances, and compile reuse."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -176,3 +178,110 @@ def test_bad_mesh_input():
         gj.geodesic_matrix((v, f + len(v)))
     with pytest.raises(ValueError, match=r"\(V, 2\)"):
         gj.geodesic_matrix((v[:, :1], f))
+
+
+def _wiggly_star(seed, n=96, holes=False):
+    """Star-shaped polygon with many reflex corners (radius jitter), optionally with a hole."""
+    rng = np.random.default_rng(seed)
+    t = 2 * np.pi * (np.arange(n) + 0.3 * rng.random(n)) / n
+    r = 40.0 * (1 + 0.35 * np.sin(5 * t + seed)) * (0.75 + 0.25 * rng.random(n))
+    outer = np.stack([r * np.cos(t), r * np.sin(t)], 1)
+    return [outer, regular_polygon(12, 5.0)[::-1]] if holes else outer
+
+
+def _reference_exact(v, f):
+    """Brute force in numpy (float64): every pair against every edge (the same crossing test
+    on the same pushed polygon), Floyd-Warshall on the reflex corners, min-plus product."""
+    from gmds_jax.geometry.mesh import boundary_loops, face_neighbors, polygon_corners
+
+    x = v - 0.5 * (v.min(0) + v.max(0))
+    edges, w_out, w_in, reflex = polygon_corners(x, boundary_loops(f, face_neighbors(f)))
+    edges = geo._pushed_edges(edges, 1e-5 * np.abs(x).max())
+    x = x - 0.5 * (x.min(0) + x.max(0))
+    tol = 2e-5 * np.abs(x).max()
+    cross = lambda u, w: u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]  # noqa: E731
+    a, b = edges[:, 0], edges[:, 1]
+    raw = cross((b - a)[None], x[:, None] - a[None])
+    side = np.where(np.abs(raw) <= tol * np.linalg.norm(b - a, axis=1), 0.0, np.sign(raw))
+    d = x[None] - x[:, None]  # (V, V, 2): q - p
+    blocked = np.zeros(d.shape[:2], bool)
+    for k in range(len(edges)):
+        xa = cross(d, a[k] - x[:, None])
+        xb = cross(d, b[k] - x[:, None])
+        blocked |= (side[:, k, None] * side[None, :, k] < 0) & (xa * xb < 0)
+
+    def in_wedge(wo, wi, dd):
+        s, t = cross(wo, dd), cross(dd, wi)
+        convex = cross(wo, wi) >= 0
+        ok = np.where(convex, (s >= -tol) & (t >= -tol), (s >= -tol) | (t >= -tol))
+        return ok | np.all(wo == 0, axis=-1)
+
+    ok = in_wedge(w_out[:, None], w_in[:, None], d) & in_wedge(w_out[None], w_in[None], -d)
+    A = np.where(~blocked & ok, np.linalg.norm(d, axis=-1), np.inf)
+    A = np.minimum(A, A.T)
+    G = A[np.ix_(reflex, reflex)].copy()
+    np.fill_diagonal(G, 0.0)
+    for m in range(len(reflex)):
+        G = np.minimum(G, G[:, m, None] + G[None, m, :])
+    a_r = A[reflex]  # (R, V)
+    d_r = np.min(G[:, :, None] + a_r[None], axis=1)
+    return np.minimum(A, np.min(a_r[:, :, None] + d_r[:, None, :], axis=0))
+
+
+@pytest.mark.parametrize("case", ["star0", "star1-hole", "horse"])
+def test_culled_exact_equals_brute_force(case, horse_mask):
+    """Per-tile edge culling, the tangent-corner filter and the skipped tiles change nothing:
+    the default kernel equals an independent numpy brute force in float64 (and, on the
+    horse, its own ``cull=False`` brute force)."""
+    if case == "horse":
+        from gmds_jax.preprocess import mask_to_polygon
+
+        rings, _ = mask_to_polygon(horse_mask, simplify_tolerance=0.75)  # ~200 corners, pixel-aligned
+        v, f = triangulate_polygon(rings, 300)
+    else:
+        v, f = _mesh(_wiggly_star(int(case[4]), holes=case.endswith("hole")), 300)
+    with jax.enable_x64(True):
+        culled = np.asarray(gj.geodesic_matrix((v, f), dtype=jnp.float64, chunk=64))
+        brute = np.asarray(_brute_force_kernel((v, f))) if case == "horse" else None
+    assert np.all(np.isfinite(culled)) and np.array_equal(culled, culled.T)
+    np.testing.assert_allclose(culled, _reference_exact(v, f), rtol=1e-9, atol=1e-9)
+    if brute is not None:
+        np.testing.assert_allclose(culled, brute, rtol=1e-12, atol=1e-9)
+    assert np.mean(culled > 1.01 * _euclid(v)) > 0.05  # many bent paths
+
+
+def _brute_force_kernel(mesh):
+    """``geodesic_matrix(method="exact")`` with ``cull=False``, in float64."""
+    from gmds_jax.geometry.mesh import boundary_loops, face_neighbors, polygon_corners
+
+    v, f = mesh
+    x = v - 0.5 * (v.min(0) + v.max(0))
+    V, block = len(x), 64
+    Vp = geo._bucket(V, block)
+    edges, w_out, w_in, reflex = polygon_corners(x, boundary_loops(f, face_neighbors(f)))
+    edges = geo._pushed_edges(edges, 1e-5 * np.abs(x).max())
+    src = np.concatenate([np.arange(V), np.zeros(Vp - V, dtype=np.int64)])  # mesh order: no tiling
+    Ep, Rp = geo._bucket(len(edges), 16), geo._bucket(len(reflex), 16)
+    e = np.concatenate([edges, np.repeat(edges[:1, :1], Ep - len(edges), axis=0).repeat(2, axis=1)])
+    r = np.concatenate([reflex, np.zeros(Rp - len(reflex), dtype=np.int64)])
+    d = geo.exact_geodesics(
+        jnp.asarray(x[src]), jnp.asarray(e), jnp.asarray(w_out[src]), jnp.asarray(w_in[src]),
+        jnp.asarray(r, jnp.int32), jnp.asarray(np.arange(Rp) < len(reflex)), block=block, cull=False,
+    )
+    return np.asarray(d)[:V, :V]
+
+
+def test_segments_through_collinear_corners_go_around():
+    """A notch whose two rims lie on one line (as on pixel contours): the segment between
+    the rims runs exactly through two corners and across the notch, so it is outside; the
+    path goes around the notch's floor."""
+    poly = np.array([[0, 0], [10, 0], [10, 10], [6, 10], [6, 4], [4, 4], [4, 10], [0, 10]], float) * 5
+    v, f = _mesh(poly, 300)
+    i = int(np.argmin(np.linalg.norm(v - [15, 50], axis=1)))
+    j = int(np.argmin(np.linalg.norm(v - [35, 50], axis=1)))
+    assert v[i, 1] == v[j, 1] == 50.0  # both on the rims' line
+    around = np.linalg.norm(v[i] - [20, 20]) + 10 + np.linalg.norm(v[j] - [30, 20])
+    for dtype in (jnp.float32, jnp.float64):
+        with jax.enable_x64(dtype == jnp.float64):
+            D = np.asarray(gj.geodesic_matrix((v, f), dtype=dtype))
+        assert D[i, j] == pytest.approx(around, rel=1e-5)

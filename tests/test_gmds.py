@@ -259,8 +259,8 @@ def test_mesh_points_helpers(pair):
 
 def test_stacked_geodesics_read_in_place_equal_the_copies(pair):
     """``select`` reads a shape's geodesics from a stack without copying; every indexing form
-    the solvers use gives the dense matrix's entries, and a vmapped solve on views equals the
-    one-by-one solves."""
+    the solvers use gives the dense matrix's entries, a solve on views equals the solve on the
+    shapes themselves, and vmapped solves on views equal vmapped solves on copies."""
     from gmds_jax.problems import select, stack
 
     _, _, (A, B) = pair
@@ -275,9 +275,13 @@ def test_stacked_geodesics_read_in_place_equal_the_copies(pair):
     np.testing.assert_array_equal(view.geodesics[:, cols], D[:, np.asarray(cols)])
     assert view.geodesics.shape == D.shape and view.geodesics.dtype == D.dtype
     opts = gj.GMDSOptions(rounds=2, coarse_rounds=2)
-    batched = jax.jit(jax.vmap(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance))(jnp.asarray([0, 1]), jnp.asarray([1, 1]))
     one = jax.jit(gh.solve_gh, static_argnames="opts")
-    assert float(batched[0]) == pytest.approx(float(one(A, B, opts).distance), rel=1e-4)
+    on_views = jax.jit(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance)
+    assert float(on_views(0, 1)) == float(one(A, B, opts).distance)
+    ii, jj = jnp.asarray([0, 1]), jnp.asarray([1, 1])
+    batched = jax.jit(jax.vmap(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance))(ii, jj)
+    copies = jax.jit(jax.vmap(lambda i, j: gh.solve_gh(*(jax.tree.map(lambda x: x[k], stacked) for k in (i, j)), opts).distance))(ii, jj)
+    np.testing.assert_allclose(np.asarray(batched), np.asarray(copies), rtol=1e-5, atol=1e-5)
     assert float(batched[1]) == pytest.approx(0.0, abs=1e-4)
 
 

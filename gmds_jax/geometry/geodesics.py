@@ -10,7 +10,14 @@ Euclidean distance matrix and R the reflex corners,
     D = min(A, A[:, R] ⊗ G ⊗ A[R, :]),    ⊗ the min-plus product,
 
 where G (R×R) is the shortest-path closure of A[R, R] (Floyd-Warshall).  Visibility is a
-segment-crossing test against the polygon's edges; the cost is O(V² E + V² R).
+segment-crossing test against the polygon's edges, with the polygon's corners pushed a hair
+outwards so that segments running exactly through corners (pixel contours) are decided by
+the geometry, not by rounding.  The work is culled without changing the result: points are
+ordered into spatially compact tiles, each tile pair tests only the edges in the corridor
+between its tiles, and only the reflex corners that its points see tangentially (the first
+and last corner of a bent path); the cost is O(V² E_c + V² R_c + R³) with E_c, R_c the
+edges and corners per tile pair (a fraction of E, R on silhouettes), instead of
+O(V² E + V² R).
 
 ``"marching"`` — fast-marching-like label correcting on the mesh graph: every triangle
 updates each corner from the other two with the planar virtual-source update
@@ -39,10 +46,21 @@ def _bucket(n: int, step: int) -> int:
     return max(step, -(-n // step) * step)
 
 
+def _coarse_bucket(n: int, per_octave: int, step: int = 16) -> int:
+    """``n`` rounded up to one of ``per_octave`` sizes per doubling (multiples of ``step``):
+    polygon edges and reflex corners vary from shape to shape, and each size compiles a program
+    that stays in memory (~10 MB with its buffers), so a folder of shapes should meet few of
+    them.  Padding edges are culled with the rest (nothing to test): powers of two; padding
+    corners are masked but cost Floyd-Warshall time (R³): two sizes per doubling."""
+    unit = max(step, (1 << max(int(n).bit_length() - 1, 0)) // per_octave)
+    return max(step, -(-int(n) // unit) * unit)
+
+
 def _unpadded(d: jax.Array, rows: int, cols: int | None = None) -> np.ndarray:
     """The top-left block of a padded result, sliced on the host (an eager slice would compile
-    a program for every size)."""
-    return np.asarray(d)[:rows, : rows if cols is None else cols]
+    a program for every size) into its own memory: a view would keep the padded result alive
+    for as long as the block (``jax.device_put`` of a view holds on to its base)."""
+    return np.ascontiguousarray(np.asarray(d)[:rows, : rows if cols is None else cols])
 
 
 def _cross(u, v):
@@ -62,7 +80,76 @@ def _in_wedge(w_out, w_in, d, tol):
     return inside | interior
 
 
-@functools.partial(jax.jit, static_argnames=("block",))
+def _spatial_tiles(x: np.ndarray, nb: int, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """A layout of ``nb`` tiles of ``block`` slots in which each tile's points are close together.
+
+    Recursive bisection along the longer side of the bounding box, into ``nb`` groups of
+    nearly equal size; the spare slots of a tile repeat its first point.  Returns ``slot``
+    (V,), where each point sits, and ``src`` (nb · block,), the point in each slot.
+    """
+    groups = []
+    stack = [(np.arange(len(x)), nb)]
+    while stack:
+        idx, n = stack.pop()
+        if n == 1:
+            groups.append(idx)
+            continue
+        nl = n // 2
+        k = (len(idx) * nl + n // 2) // n
+        o = idx[np.argsort(x[idx, int(np.argmax(np.ptp(x[idx], axis=0)))], kind="stable")]
+        stack += [(o[k:], n - nl), (o[:k], nl)]  # popped left first: tiles in tree order
+    src = np.zeros(nb * block, dtype=np.int64)
+    slot = np.empty(len(x), dtype=np.int64)
+    for t, g in enumerate(groups):
+        s = t * block
+        src[s : s + len(g)] = g
+        src[s + len(g) : s + block] = g[0] if len(g) else 0
+        slot[g] = s + np.arange(len(g))
+    return slot, src
+
+
+def _pushed_edges(edges: np.ndarray, eps: float) -> np.ndarray:
+    """The polygon with every corner moved ``eps`` into the exterior (along its outer bisector).
+
+    A symbolic perturbation for the crossing test: a segment that runs exactly through a
+    corner or along a boundary line (common on pixel contours) is then decided by where the
+    shape's interior is, not by rounding.  With eps well below the test's tolerance, points
+    on the boundary stay on it."""
+    first = {tuple(e[0]): k for k, e in enumerate(edges)}
+    nxt = np.array([first[tuple(e[1])] for e in edges])
+    prv = np.empty_like(nxt)
+    prv[nxt] = np.arange(len(edges))
+    t = edges[:, 1] - edges[:, 0]
+    t = t / np.linalg.norm(t, axis=1, keepdims=True)
+    w_out, w_in = t, -t[prv]
+    turn = _cross(w_out, w_in)  # < 0 at reflex corners
+    bis = w_out + w_in  # into the interior at convex corners, the exterior at reflex ones
+    nb = np.linalg.norm(bis, axis=1, keepdims=True)
+    normal = np.stack([t[:, 1], -t[:, 0]], 1) + np.stack([t[prv, 1], -t[prv, 0]], 1)  # outward
+    out = np.where(
+        nb > 1e-3,
+        np.where(turn[:, None] < 0, bis, -bis) / np.maximum(nb, 1e-300),
+        normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300),
+    )
+    c = edges[:, 0] + eps * out
+    return np.stack([c, c[nxt]], 1)
+
+
+def _compact(mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per row of ``mask`` (n, m): the column indices where it is true, first (then zeros),
+    and their count (a prefix sum and a scatter: no sort)."""
+    n, m = mask.shape
+    rank = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32), axis=1) - 1
+    rows = jnp.broadcast_to(jnp.arange(n)[:, None], mask.shape)
+    cols = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), mask.shape)
+    order = jnp.zeros(mask.shape, jnp.int32).at[rows, jnp.where(mask, rank, m)].set(cols, mode="drop")
+    return order, jnp.sum(mask, 1)
+
+
+_STEP = 16  # candidate edges / corners per loop step
+
+
+@functools.partial(jax.jit, static_argnames=("block", "cull"))
 def exact_geodesics(
     points: jax.Array,
     edges: jax.Array,
@@ -70,22 +157,44 @@ def exact_geodesics(
     wedge_in: jax.Array,
     reflex: jax.Array,
     reflex_mask: jax.Array,
+    order: jax.Array | None = None,
     *,
     block: int = 128,
+    cull: bool = True,
 ) -> jax.Array:
     """Exact inner distances (V, V) between ``points`` inside a polygon.
 
     Args:
-      points: (V, 2) query points (mesh vertices), V a multiple of ``block``.
+      points: (V, 2) query points (mesh vertices), V a multiple of ``block``.  Any order
+        gives the same result; it is fast when each run of ``block`` points is spatially
+        compact (``geodesic_matrix`` orders them so).
       edges: (E, 2, 2) polygon edges; padding edges are degenerate (start == end).
+        ``geodesic_matrix`` passes them with the corners pushed a hair outwards (see
+        ``_pushed_edges``), which settles segments that run exactly through corners.
       wedge_out, wedge_in: (V, 2) unit directions along the boundary at boundary points,
         zero for interior points (see ``polygon_corners``).
       reflex: (R,) indices into ``points`` of the reflex corners; ``reflex_mask`` (R,) marks
         the real ones.
-      block: visibility is computed in (block × block) tiles, upper triangle only.
+      order: optional (V,) indices into ``points``: the result's rows and columns are then
+        ``D[order][:, order]`` (undoing a reordering on the device, faster than on the host).
+      block: work is split in (block × block) tiles of point pairs, upper triangle only.
+      cull: skip the work that provably changes nothing (the default).  ``False`` tests
+        every edge in every tile and every corner for every pair: the brute-force
+        reference, same result, O(V² E + V² R).
+
+    Cost with culling.  Visibility: a tile pair tests only the edges that can cross a
+    segment between its two point sets — edges whose line has tile points strictly on
+    both sides and that meet the oriented box (along the tiles' centre line) holding both
+    tiles; for compact tiles that is a corridor, so O(V² · E_c) with E_c the edges per
+    corridor (~10-20 % of E on silhouettes).  Bent paths: the first and last corner of a
+    shortest path are visible and tangent (the boundary there on one side of the segment),
+    so each tile keeps only the reflex corners that some of its points see tangentially, and
+    fully visible tile pairs skip the min-plus: O(R³ + V² R_c), R_c the corners per tile.
+    Candidate lists are compacted on the device and walked by loops of data-dependent
+    length, so shapes (and compiled programs) depend only on V, E and R padded to buckets.
     """
     dtype = points.dtype
-    V = points.shape[0]
+    V, E, R = points.shape[0], edges.shape[0], reflex.shape[0]
     nb = V // block
     center = 0.5 * (jnp.min(points, 0) + jnp.max(points, 0))
     x = points - center
@@ -95,54 +204,148 @@ def exact_geodesics(
     line_tol = 2e-5 * scale  # distance below which a point is "on" an edge's line
     ab = b - a
     ab_len = jnp.sqrt(jnp.sum(ab * ab, -1))
-    side = _cross(ab[None], x[:, None] - a[None])  # (V, E), |side| = dist · |ab|
-    side = jnp.where(jnp.abs(side) <= line_tol * ab_len[None], 0.0, jnp.sign(side))
-    ca = _cross(x[:, None], a[None])  # (V, E) cross(x, a)
-    cb = _cross(x[:, None], b[None])
+    raw = _cross(ab[None], x[:, None] - a[None])  # (V, E), |raw| = dist · |ab|
+    thr = line_tol * ab_len
+    side = jnp.where(jnp.abs(raw) <= thr, 0.0, jnp.sign(raw))
     big = jnp.asarray(jnp.inf, dtype)
 
-    def visible_tile(ij):
+    iu, ju = np.triu_indices(nb)
+    P = len(iu)
+    pid = np.zeros((nb, nb), np.int32)  # tile pair (I, J) or (J, I) → its index
+    pid[iu, ju] = pid[ju, iu] = np.arange(P)
+    pairs = jnp.asarray(np.stack([iu, ju, np.arange(P)], 1), jnp.int32)
+
+    # Candidate edges per tile pair.  A segment p→q crosses edge ab properly only if p and q
+    # lie strictly on opposite sides of ab's line (the same ``side`` values as the test) and
+    # ab meets the segment, which lies in the convex hull of the two tiles: inside the box
+    # spanned by the tiles along (u) and across (w) the line between their centres.
+    if cull:
+        rt = raw.reshape(nb, block, E)
+        pos, neg = jnp.max(rt, 1) > thr, jnp.min(rt, 1) < -thr  # (nb, E)
+        cand = (pos[iu] & neg[ju]) | (neg[iu] & pos[ju])
+        xt = x.reshape(nb, block, 2)
+        cen = jnp.mean(xt, 1)
+        dc = cen[ju] - cen[iu]
+        n = jnp.sqrt(jnp.sum(dc * dc, -1, keepdims=True))
+        u = jnp.where(n > 1e-6 * scale, dc / jnp.maximum(n, 1e-30), jnp.array([1.0, 0.0], dtype))
+        margin = 1e-3 * scale  # far above rounding: the box test errs only on the safe side
+        for axis in (u, jnp.stack([-u[:, 1], u[:, 0]], -1)):
+            pi = jnp.einsum("pbk,pk->pb", xt[iu], axis)
+            pj = jnp.einsum("pbk,pk->pb", xt[ju], axis)
+            lo = jnp.minimum(pi.min(1), pj.min(1))[:, None] - margin
+            hi = jnp.maximum(pi.max(1), pj.max(1))[:, None] + margin
+            ea, eb = axis @ a.T, axis @ b.T  # (P, E)
+            cand = cand & (jnp.minimum(ea, eb) <= hi) & (jnp.maximum(ea, eb) >= lo)
+    else:
+        cand = jnp.ones((P, E), bool)
+    eorder, ecount = _compact(cand)
+    esteps = (ecount + _STEP - 1) // _STEP
+
+    def rows(arr, start):
+        return jax.lax.dynamic_slice_in_dim(arr, start, block, 0)
+
+    def visible_tile(ijk):
         """(block, block) Euclidean distance where the segment stays inside, else inf."""
-        rows = ij[0] * block + jnp.arange(block)
-        cols = ij[1] * block + jnp.arange(block)
-        p, q = x[rows], x[cols]
-        k = _cross(p[:, None], q[None])  # (b, b) cross(p, q)
-        # cross(q - p, a - p) = cross(q, a) - cross(p, a) + cross(p, q): a, b on opposite
-        # sides of line pq, and p, q on opposite sides of line ab, is a proper crossing.
-        xa = ca[cols][None] - ca[rows][:, None] + k[..., None]
-        xb = cb[cols][None] - cb[rows][:, None] + k[..., None]
-        crosses = (side[rows][:, None] * side[cols][None] < 0) & (xa * xb < 0)
-        blocked = jnp.any(crosses, axis=-1)
+        i, j, k = ijk[0], ijk[1], ijk[2]
+        p, q = rows(x, i * block), rows(x, j * block)
         d = q[None] - p[:, None]
-        dist = jnp.sqrt(jnp.sum(d * d, -1))
+        d0, d1 = d[..., 0], d[..., 1]
+        s_p, s_q = rows(side, i * block), rows(side, j * block)
+
+        def step(c, blocked):
+            e = jax.lax.dynamic_slice_in_dim(eorder[k], c * _STEP, _STEP)
+            ap, bp = a[e][None] - p[:, None], b[e][None] - p[:, None]  # (b, STEP, 2)
+            se_p, se_q = s_p[:, e], s_q[:, e]
+            for t in range(_STEP):
+                # a, b on opposite sides of line pq (cross(q - p, a - p)), and p, q on
+                # opposite sides of line ab: a proper crossing.
+                xa = d0 * ap[:, t, 1, None] - d1 * ap[:, t, 0, None]
+                xb = d0 * bp[:, t, 1, None] - d1 * bp[:, t, 0, None]
+                blocked = blocked | ((se_p[:, t, None] * se_q[None, :, t] < 0) & (xa * xb < 0))
+            return blocked
+
+        blocked = jax.lax.fori_loop(0, esteps[k], step, jnp.zeros((block, block), bool))
+        dist = jnp.sqrt(d0 * d0 + d1 * d1)
         # Ends on the boundary: the segment must leave into the shape (e.g. not a chord
         # across a notch that touches the boundary only at its ends).
-        ok_p = _in_wedge(wedge_out[rows][:, None], wedge_in[rows][:, None], d, line_tol)
-        ok_q = _in_wedge(wedge_out[cols][None], wedge_in[cols][None], -d, line_tol)
+        ok_p = _in_wedge(rows(wedge_out, i * block)[:, None], rows(wedge_in, i * block)[:, None], d, line_tol)
+        ok_q = _in_wedge(rows(wedge_out, j * block)[None], rows(wedge_in, j * block)[None], -d, line_tol)
         return jnp.where(~blocked & ok_p & ok_q, dist, big)
 
-    iu, ju = np.triu_indices(nb)
-    tiles = jax.lax.map(visible_tile, jnp.stack([iu, ju], 1))  # (P, b, b)
-    grid = jnp.full((nb, nb, block, block), big, dtype)
-    grid = grid.at[iu, ju].set(tiles).at[ju, iu].set(jnp.swapaxes(tiles, 1, 2))
-    direct = grid.transpose(0, 2, 1, 3).reshape(V, V)  # visibility-masked distances A
+    tiles = jax.lax.map(visible_tile, pairs)  # (P, b, b): A on tile pair (I, J), I <= J
 
+    # A's rows at the reflex corners, read from the tiles.
+    tr, orr = reflex // block, reflex % block
+    tq, oq = np.arange(V) // block, np.arange(V) % block
+    up = tr[:, None] <= tq[None]
+    a_rv = tiles[jnp.asarray(pid)[tr][:, tq], jnp.where(up, orr[:, None], oq[None]), jnp.where(up, oq[None], orr[:, None])]
+    a_rv = jnp.where(reflex_mask[:, None], a_rv, big)  # (R, V)
     # Shortest paths between reflex corners (Floyd-Warshall on A[R, R]) ...
-    a_rv = jnp.where(reflex_mask[:, None], direct[reflex], big)  # (R, V)
     g = jnp.where(reflex_mask[None], a_rv[:, reflex], big)
-    g = jnp.where(jnp.eye(g.shape[0], dtype=bool), 0.0, g)
-    g = jax.lax.fori_loop(0, g.shape[0], lambda m, g: jnp.minimum(g, g[:, m, None] + g[None, m, :]), g)
-    # ... then d_rv[r, q] = min_s g[r, s] + A[s, q], the exact distance from corner r to q ...
-    d_rv = jnp.min(g[:, :, None] + a_rv[None], axis=1)
+    g = jnp.where(jnp.eye(R, dtype=bool), 0.0, g)
+    g = jax.lax.fori_loop(0, R, lambda m, g: jnp.minimum(g, g[:, m, None] + g[None, m, :]), g)
+    # ... the first (and last) corner r of a bent path is seen from its end p with the
+    # boundary at r on one side of the line pr; drop the corners the line pierces ...
+    if cull:
+        rp = x[None] - x[reflex][:, None]  # (R, V, 2)
+        c_out = _cross(rp, wedge_out[reflex][:, None])
+        c_in = _cross(rp, wedge_in[reflex][:, None])
+        pierce = ((c_out > line_tol) & (c_in < -line_tol)) | ((c_out < -line_tol) & (c_in > line_tol))
+        a_t = jnp.where(pierce, big, a_rv)
+        seen = jnp.any(jnp.isfinite(a_t).reshape(R, nb, block), -1).T  # (nb, R)
+    else:
+        a_t = a_rv
+        seen = jnp.ones((nb, R), bool)
+    rorder, rcount = _compact(seen)  # per tile: the corners some of its points use
+    rsteps = (rcount + _STEP - 1) // _STEP
 
-    # ... and D = min(A, A[:, R] ⊗ d_rv): a straight segment, or via a first reflex corner.
-    def rows_block(start):
-        first = jax.lax.dynamic_slice_in_dim(a_rv, start, block, axis=1).T  # (b, R)
-        via = jnp.min(first[:, :, None] + d_rv[None], axis=1)
-        return jnp.minimum(jax.lax.dynamic_slice_in_dim(direct, start, block, axis=0), via)
+    # ... d_rv[r, q] = min_s g[r, s] + A[s, q], the exact distance from corner r to q ...
+    def drv_tile(j):
+        cols = jax.lax.dynamic_slice_in_dim(a_t, j * block, block, 1)  # (R, b)
 
-    d = jax.lax.map(rows_block, jnp.arange(0, V, block)).reshape(V, V)
-    return jnp.minimum(d, d.T)  # symmetric to the last bit
+        def step(c, acc):
+            s = jax.lax.dynamic_slice_in_dim(rorder[j], c * _STEP, _STEP)
+            gs, asq = g[:, s], cols[s]
+            for t in range(_STEP):
+                acc = jnp.minimum(acc, gs[:, t, None] + asq[None, t])
+            return acc
+
+        return jax.lax.fori_loop(0, rsteps[j], step, jnp.full((R, block), big, dtype))
+
+    d_rv = jax.lax.map(drv_tile, jnp.arange(nb)).transpose(1, 0, 2).reshape(R, V)
+
+    # ... and D = A where the segment is inside, else min over first corners r of
+    # A[p, r] + d_rv[r, q], taken from both ends (symmetric to the last bit, and the same
+    # whatever the tiling).
+    triu = np.triu(np.ones((block, block), bool))
+
+    def dist_tile(ijk):
+        i, j, k = ijk[0], ijk[1], ijk[2]
+        A = tiles[k]
+        need = ~jnp.all(jnp.isfinite(A))
+
+        def via(t0, t1, steps, order):
+            first = jax.lax.dynamic_slice_in_dim(a_t, t0 * block, block, 1)  # (R, b)
+            rest = jax.lax.dynamic_slice_in_dim(d_rv, t1 * block, block, 1)
+
+            def step(c, acc):
+                s = jax.lax.dynamic_slice_in_dim(order, c * _STEP, _STEP)
+                f, r = first[s], rest[s]
+                for t in range(_STEP):
+                    acc = jnp.minimum(acc, f[t, :, None] + r[t, None, :])
+                return acc
+
+            return jax.lax.fori_loop(0, jnp.where(need, steps, 0), step, jnp.full((block, block), big, dtype))
+
+        bent = jnp.minimum(via(i, j, rsteps[i], rorder[i]), via(j, i, rsteps[j], rorder[j]).T)
+        t = jnp.where(jnp.isfinite(A), A, bent)
+        return jnp.where((i < j) | triu, t, t.T)  # diagonal tiles: the upper triangle, mirrored
+
+    out = jax.lax.map(dist_tile, pairs)[jnp.asarray(pid)]  # (nb, nb, b, b)
+    upper = np.arange(nb)[:, None] <= np.arange(nb)[None]
+    out = jnp.where(jnp.asarray(upper)[:, :, None, None], out, jnp.swapaxes(out, 2, 3))
+    out = out.transpose(0, 2, 1, 3).reshape(V, V)
+    return out if order is None else out[order][:, order]
 
 
 def _triangle_update_tables(vertices: np.ndarray, faces: np.ndarray):
@@ -250,13 +453,16 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
       shape: a ``Shape`` or a ``(vertices (V, 2), faces (F, 3))`` tuple.
       method: ``"exact"`` (default: exact inner distances of the polygon — the most
         accurate, and faster than scipy's Dijkstra on the mesh edges from ~1000 vertices
-        up) or ``"marching"`` (FMM-like triangle updates; works on any triangle mesh).
+        up: about 0.3× its time at 2,500 vertices on a 130-edge polygon, 0.4-0.5× at 500) or
+        ``"marching"`` (FMM-like triangle updates; works on any triangle mesh).
       dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
-      chunk: sources per vectorised block (exact: tile side, memory ∝ chunk² · E; marching:
-        sources per batch, memory ∝ chunk · V · degree).
+      chunk: exact: tile side (vertices are reordered so that each tile is compact; work
+        per tile pair ∝ chunk² · (its candidate edges + corners), memory O(V² + V · E));
+        marching: sources per batch, memory ∝ chunk · V · degree.
 
-    Sizes are padded to buckets (V to a multiple of 128, edges and reflex corners to 16),
-    so shapes of similar size reuse one compilation.
+    Sizes are padded to buckets (V to a multiple of 128, edges to powers of two, reflex corners to two sizes per doubling),
+    so shapes of similar size reuse one compilation (one program per bucket: the culling
+    is data inside it, not shapes).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -270,15 +476,18 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
         Vp = _bucket(V, chunk)
         loops = boundary_loops(faces, face_neighbors(faces))
         edges, w_out, w_in, reflex = polygon_corners(vertices, loops)
-        Ep, Rp = _bucket(len(edges), 16), _bucket(len(reflex), 16)
-        pts = np.concatenate([vertices, np.repeat(vertices[:1], Vp - V, axis=0)])
+        edges = _pushed_edges(edges, 1e-5 * np.abs(vertices).max())  # half the kernel's line tolerance
+        slot, src = _spatial_tiles(vertices, Vp // chunk, chunk)
+        Ep, Rp = _coarse_bucket(len(edges), 1), _coarse_bucket(len(reflex), 2)
         e = np.concatenate([edges, np.repeat(edges[:1, :1], Ep - len(edges), axis=0).repeat(2, axis=1)])
-        wo = np.concatenate([w_out, np.zeros((Vp - V, 2))])
-        wi = np.concatenate([w_in, np.zeros((Vp - V, 2))])
-        r = np.concatenate([reflex, np.zeros(Rp - len(reflex), dtype=np.int64)])
+        r = np.concatenate([slot[reflex], np.zeros(Rp - len(reflex), dtype=np.int64)])
         rm = np.arange(Rp) < len(reflex)
         cast = lambda a: jax.device_put(np.asarray(a, dtype=dtype))  # noqa: E731 - host arrays in: nothing compiles per size
-        d = exact_geodesics(cast(pts), cast(e), cast(wo), cast(wi), jax.device_put(r.astype(np.int32)), jax.device_put(rm), block=chunk)
+        back = np.concatenate([slot, np.setdiff1d(np.arange(Vp), slot)]).astype(np.int32)  # mesh order, padding last
+        d = exact_geodesics(
+            cast(vertices[src]), cast(e), cast(w_out[src]), cast(w_in[src]), jax.device_put(r.astype(np.int32)), jax.device_put(rm),
+            jax.device_put(back), block=chunk,
+        )
         return jax.device_put(_unpadded(d, V))
     chunk = chunk or 64
     idx, geo = _triangle_update_tables(vertices, faces)

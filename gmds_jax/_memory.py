@@ -1,0 +1,38 @@
+"""Freed arrays go back to the operating system (glibc's malloc, Linux).
+
+glibc serves allocations above its mmap threshold (128 KiB at start) with their own
+mappings, returned to the system when freed; but each time such a block is freed it raises
+the threshold to that block's size (up to 32 MiB).  After the first few-MB geodesic matrix is
+freed, every later one comes from the heap, and freed heap memory stays in the process: a
+matrix over 80 shapes of 1000 vertices ended at 1.7 GB resident instead of 0.8 GB, its peak
+2.2 GB instead of 1.7 GB (``python benchmarks/matrix_memory.py``).  Fixing the threshold
+at 1 MiB keeps arrays of that size and above in their own mappings (small ones are
+unaffected; a mapping costs a system call per array, nothing per element).
+
+Left alone when the user set ``MALLOC_MMAP_THRESHOLD_`` (glibc's own variable) or
+``GMDS_JAX_MALLOC=default``, and on other C libraries and systems.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+
+__all__ = ["MMAP_THRESHOLD", "release_freed_arrays"]
+
+MMAP_THRESHOLD = 1 << 20  # bytes
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+
+
+def release_freed_arrays() -> bool:
+    """Fix glibc's mmap threshold at ``MMAP_THRESHOLD`` (see the module docstring); True if set."""
+    if not sys.platform.startswith("linux") or "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return False
+    if os.environ.get("GMDS_JAX_MALLOC", "").strip().lower() == "default":
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD))
+    except (OSError, AttributeError):  # not glibc
+        return False
