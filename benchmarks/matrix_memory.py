@@ -1,8 +1,8 @@
 """Resident memory of ``pairwise_distances`` over a folder, phase by phase (a check, not a race).
 
-    python benchmarks/matrix_memory.py DIR [--shapes 80] [--n-vertices 1000] [--n-samples 50]
+    python benchmarks/matrix_memory.py DIR [--shapes 80] [--every 1] [--n-vertices 1000] [--n-samples 50]
 
-Loads the first ``--shapes`` images of DIR as ``gmds-jax matrix`` does (a generator: each shape
+Loads ``--shapes`` images of DIR (every ``--every``-th file, so several classes) as ``gmds-jax matrix`` does (a generator: each shape
 prepared as it is read) and prints the resident memory (RSS) and its peak so far (sampled every
 20 ms) after import, when all shapes are prepared, after they are stacked, and at the end.  Run
 it twice: the first run also compiles (XLA's compiler needs several hundred MB for a while), the
@@ -28,6 +28,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("folder")
     ap.add_argument("--shapes", type=int, default=80)
+    ap.add_argument("--every", type=int, default=1, help="take every k-th file of the folder")
     ap.add_argument("--n-vertices", type=int, default=1000)
     ap.add_argument("--n-samples", type=int, default=50)
     args = ap.parse_args()
@@ -58,7 +59,7 @@ def main():
         return out
 
     pairwise._group_stacks = stacking
-    paths = gj.datasets.image_paths(args.folder)[: args.shapes]
+    paths = gj.datasets.image_paths(args.folder)[:: args.every][: args.shapes]
     t0 = time.perf_counter()
     gj.pairwise_distances((gj.load_shape(p, n_vertices=args.n_vertices) for p in paths), n_samples=args.n_samples, progress=False)
     mark(f"matrix done ({time.perf_counter() - t0:.0f} s)")
