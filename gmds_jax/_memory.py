@@ -4,10 +4,11 @@ glibc serves allocations above its mmap threshold (128 KiB at start) with their 
 mappings, returned to the system when freed; but each time such a block is freed it raises
 the threshold to that block's size (up to 32 MiB).  After the first few-MB geodesic matrix is
 freed, every later one comes from the heap, and freed heap memory stays in the process: a
-matrix over 80 shapes of 1000 vertices ended at 1.7 GB resident instead of 0.8 GB, its peak
-2.2 GB instead of 1.7 GB (``python benchmarks/matrix_memory.py``).  Fixing the threshold
-at 1 MiB keeps arrays of that size and above in their own mappings (small ones are
-unaffected; a mapping costs a system call per array, nothing per element).
+matrix over 80 shapes of 1000 vertices ended at 1.7 GB resident instead of 0.7 GB, its peak
+2.2 GB instead of 1.24 GB (``python benchmarks/matrix_memory.py``; 1.33 GB with a 1 MiB
+threshold, which leaves a shape's 200 KB sample columns in the heap).  Fixing the threshold at
+glibc's initial 128 KiB keeps arrays of that size and above in their own mappings (small ones
+are unaffected; a mapping costs a system call per array, nothing per element).
 
 Left alone when the user set ``MALLOC_MMAP_THRESHOLD_`` (glibc's own variable) or
 ``GMDS_JAX_MALLOC=default``, and on other C libraries and systems.
@@ -21,7 +22,7 @@ import sys
 
 __all__ = ["MMAP_THRESHOLD", "release_freed_arrays"]
 
-MMAP_THRESHOLD = 1 << 20  # bytes
+MMAP_THRESHOLD = 128 << 10  # bytes: glibc's initial value, kept from rising
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 
 
