@@ -29,10 +29,20 @@ ENV = "GMDS_JAX_COMPILATION_CACHE"
 _OFF = {"0", "off", "false", "no", "none", "disabled"}
 
 
+def user_cache_dir(kind: str) -> str:
+    """``$XDG_CACHE_HOME/gmds_jax/<kind>`` (default ``~/.cache/gmds_jax/<kind>``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "gmds_jax", kind)
+
+
+def is_off(setting: str) -> bool:
+    """Whether an environment setting switches a cache off."""
+    return setting.strip().lower() in _OFF
+
+
 def default_cache_dir() -> str:
     """The per-user folder used when nothing else is configured."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "gmds_jax", "xla")
+    return user_cache_dir("xla")
 
 
 def configure_compilation_cache() -> str | None:
@@ -42,7 +52,7 @@ def configure_compilation_cache() -> str | None:
     if configured:  # the user's own setting wins
         return configured
     setting = os.environ.get(ENV, "").strip()
-    if setting.lower() in _OFF:
+    if is_off(setting):
         return None
     path = os.path.abspath(os.path.expanduser(setting)) if setting else default_cache_dir()
     try:

@@ -14,7 +14,6 @@ not deserialise is ignored and rewritten.  Off whenever the compilation cache is
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import importlib.util
 import inspect
@@ -25,20 +24,9 @@ import warnings
 
 import jax
 
+from ._files import source_digest
+
 __all__ = ["ExportedCache", "folder"]
-
-
-@functools.cache
-def _source_digest() -> str:
-    """Hash of the package's source files: a program exported by other code is never reused."""
-    root = os.path.dirname(os.path.abspath(__file__))
-    h = hashlib.sha256()
-    for folder, _, files in sorted(os.walk(root)):
-        for name in sorted(files):
-            if name.endswith(".py"):
-                with open(os.path.join(folder, name), "rb") as fh:
-                    h.update(name.encode() + fh.read())
-    return h.hexdigest()
 
 
 def folder() -> str | None:
@@ -84,7 +72,7 @@ class ExportedCache:
     def _key(self, static, treedef, leaves) -> str:
         h = hashlib.sha256()
         for part in (
-            self._fun.__module__, self._fun.__qualname__, _source_digest(), jax.__version__, jax.default_backend(),
+            self._fun.__module__, self._fun.__qualname__, source_digest(os.path.dirname(os.path.abspath(__file__))), jax.__version__, jax.default_backend(),
             repr(sorted(self._options().items())), repr(sorted(static.items())), str(treedef),
             repr([(getattr(x, "shape", ()), str(getattr(x, "dtype", type(x).__name__))) for x in leaves]),
         ):  # fmt: skip

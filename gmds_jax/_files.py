@@ -3,10 +3,25 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
 import os
 import tempfile
 
-__all__ = ["atomic_path"]
+__all__ = ["atomic_path", "source_digest"]
+
+
+@functools.cache
+def source_digest(root: str) -> str:
+    """Hash of the ``.py`` files below the folder ``root``: what was stored by other code is
+    never reused."""
+    h = hashlib.sha256()
+    for folder, _, files in sorted(os.walk(root)):
+        for name in sorted(files):
+            if name.endswith(".py"):
+                with open(os.path.join(folder, name), "rb") as fh:
+                    h.update(name.encode() + fh.read())
+    return h.hexdigest()
 
 
 @contextlib.contextmanager

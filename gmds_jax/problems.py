@@ -245,8 +245,8 @@ def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, rel
         for field in dataclasses.fields(x):
             a = np.asarray(getattr(x, field.name))
             widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-            shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
             if field.name not in out:
+                shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
                 out[field.name] = _aligned_empty((len(xs),) + shape, a.dtype)
             row = out[field.name][k, ...]  # a view, also of a scalar field
             row[...] = fill  # the padding (and the rows of an empty buffer) ...

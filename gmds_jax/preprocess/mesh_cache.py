@@ -17,42 +17,26 @@ rewritten, and a folder that cannot be written costs only the caching.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import warnings
 
 import numpy as np
 
-from .._files import atomic_path
+from .._cache import is_off, user_cache_dir
+from .._files import atomic_path, source_digest
 
 __all__ = ["ENV", "mesh_cache_dir", "cached_mesh"]
 
 ENV = "GMDS_JAX_MESH_CACHE"
-_OFF = {"0", "off", "false", "no", "none", "disabled"}
 
 
 def mesh_cache_dir() -> str | None:
     """The folder in use (``ENV``, else the per-user default), or None when off."""
     setting = os.environ.get(ENV, "").strip()
-    if setting.lower() in _OFF:
+    if is_off(setting):
         return None
-    if setting:
-        return os.path.abspath(os.path.expanduser(setting))
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "gmds_jax", "meshes")
-
-
-@functools.cache
-def _code_digest() -> str:
-    """Hash of the code that turns an image into a mesh."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    h = hashlib.sha256()
-    for name in sorted(os.listdir(here)):
-        if name.endswith(".py"):
-            with open(os.path.join(here, name), "rb") as fh:
-                h.update(name.encode() + fh.read())
-    return h.hexdigest()
+    return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir("meshes")
 
 
 def _key(path: str, options: dict) -> str:
@@ -60,7 +44,7 @@ def _key(path: str, options: dict) -> str:
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
-    h.update(repr(sorted(options.items())).encode() + _code_digest().encode())
+    h.update(repr(sorted(options.items())).encode() + source_digest(os.path.dirname(os.path.abspath(__file__))).encode())
     return h.hexdigest()
 
 
