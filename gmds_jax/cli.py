@@ -11,9 +11,52 @@ import time
 __all__ = ["main"]
 
 
+def _integer(minimum: int):
+    """argparse type: an integer >= ``minimum`` (refused by argparse, exit 2, before any work)."""
+
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return integer
+
+
+def _number(low: float | None = None, high: float | None = None, *, low_open: bool = False):
+    """argparse type: a finite float in [low, high] (``low_open``: (low, high])."""
+
+    def number(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if value != value or value in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+        if (low is not None and (value < low or (low_open and value == low))) or (high is not None and value > high):
+            bounds = f"{'(' if low_open else '['}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"must be in {bounds}, got {value}")
+        return value
+
+    return number
+
+
+def _figure_path(path: str | None, option: str = "--plot") -> str | None:
+    """``path`` checked as a figure to write (extension, folder) before any work."""
+    if path is None:
+        return None
+    from gmds_jax._files import check_output_path
+    from gmds_jax.plot import figure_suffixes
+
+    return check_output_path(path, option, figure_suffixes())
+
+
 def _add_mesh_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n-vertices", type=int, default=1000, help="target mesh size (±10%%), default 1000")
-    p.add_argument("--threshold", type=float, default=None, help="grey threshold (default: mid-grey)")
+    p.add_argument("--n-vertices", type=_integer(3), default=1000, help="target mesh size (±10%%), default 1000")
+    p.add_argument("--threshold", type=_number(), default=None, help="grey threshold (default: mid-grey)")
     p.add_argument("--foreground", choices=("auto", "dark", "light"), default="auto", help="shape polarity (default: from the border)")
     p.add_argument("--geodesics", choices=("exact", "marching"), default="exact", help="geodesic method (default: exact)")
 
@@ -22,10 +65,11 @@ def _cmd_shape(args) -> int:
     import gmds_jax as gj
     from gmds_jax.plot import _pyplot, plot_shape, save_figure
 
+    _figure_path(args.plot)
     t0 = time.perf_counter()
-    shape = gj.load_shape(
-        args.image, n_vertices=args.n_vertices, threshold=args.threshold, foreground=args.foreground, geodesic_method=args.geodesics
-    )
+    shape = _load(args.image, args)
+    if args.source is not None and args.source >= shape.n_vertices:
+        raise ValueError(f"--source {args.source} is not a vertex: the mesh has {shape.n_vertices} (0 to {shape.n_vertices - 1})")
     samples = gj.farthest_point_sampling(shape.geodesics, min(args.samples, shape.n_vertices))
     seconds = time.perf_counter() - t0
     info = {
@@ -48,7 +92,7 @@ def _cmd_shape(args) -> int:
 
 
 def _add_gh_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n-samples", type=int, default=50, help="farthest-point samples per shape (default 50)")
+    p.add_argument("--n-samples", type=_integer(3), default=50, help="farthest-point samples per shape (default 50)")
     p.add_argument("--loss", choices=("linf", "l2"), default="linf", help="GMDS loss (default linf, the paper's)")
     p.add_argument(
         "--normalize",
@@ -97,11 +141,18 @@ def _unscaled_result(result, args, shape_a, shape_b):
 def _cmd_compare(args) -> int:
     import gmds_jax as gj
 
+    _figure_path(args.plot)
     t0 = time.perf_counter()
     a, b = _load(args.a, args), _load(args.b, args)
+    n_cf = max(100, args.n_samples)  # canonical forms: more samples for the Hausdorff distance
+    for path, shape in ((args.a, a), (args.b, b)):  # every sub-computation's needs, before any solve
+        if shape.n_vertices < n_cf:
+            raise ValueError(
+                f"{path}: the canonical-forms distance uses {n_cf} samples but the mesh has {shape.n_vertices} vertices; "
+                f"use --n-vertices {int(n_cf * 1.15)} or more"
+            )
     A, B = _scaled(a, args), _scaled(b, args)
     result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
-    n_cf = max(100, args.n_samples)  # canonical forms: more samples for the Hausdorff distance
     cf = gj.canonical_forms_distance(_scaled(a, args, n_cf), _scaled(b, args, n_cf), n_samples=n_cf)
     partial = gj.partial_similarity(A, B, n_samples=args.n_samples, loss=args.loss)
     seconds = time.perf_counter() - t0
@@ -145,6 +196,7 @@ def _correspondence_figure(a, b, result, path, distance):
 def _cmd_correspond(args) -> int:
     import gmds_jax as gj
 
+    _figure_path(args.plot)
     a, b = _load(args.a, args), _load(args.b, args)
     result = gj.gromov_hausdorff(_scaled(a, args), _scaled(b, args), n_samples=args.n_samples, loss=args.loss)
     result = _unscaled_result(result, args, a, b)
@@ -160,6 +212,7 @@ def _cmd_partial(args) -> int:
     import gmds_jax as gj
     from gmds_jax.distances import DEFAULT_LAMBDAS
 
+    _figure_path(args.plot)
     t0 = time.perf_counter()
     a, b = _load(args.a, args), _load(args.b, args)
     result = gj.partial_similarity(
@@ -198,6 +251,11 @@ def _cmd_partial(args) -> int:
     return 0
 
 
+def _names_path(out: str) -> str:
+    """Where ``_save_matrix`` writes the row names of the matrix file ``out``."""
+    return (out[:-4] if out.endswith(".npy") else out) + ".names.txt"
+
+
 def _save_matrix(D, names, out):
     import numpy as np
 
@@ -206,25 +264,46 @@ def _save_matrix(D, names, out):
     with atomic_path(out) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, D)
-    stem = out[:-4] if out.endswith(".npy") else out
-    with atomic_path(stem + ".names.txt") as tmp:
+    with atomic_path(_names_path(out)) as tmp:
         with open(tmp, "w") as fh:
             fh.write("\n".join(names) + "\n")
-    return stem + ".names.txt"
+    return _names_path(out)
+
+
+def _loaded(paths, args):
+    """The shapes of ``paths``, one at a time, under a progress bar that is closed (its line
+    ended) before any error is printed; errors name the file."""
+    from tqdm import tqdm
+
+    with tqdm(paths, desc="loading shapes", unit="shape") as bar:
+        for path in bar:
+            try:
+                yield _load(path, args)
+            except ValueError as err:
+                raise ValueError(f"{path}: {err}") from None
 
 
 def _cmd_matrix(args) -> int:
-    from tqdm import tqdm
-
     import gmds_jax as gj
+    from gmds_jax._files import check_output_path
 
+    check_output_path(args.out, "--out")
+    check_output_path(_names_path(args.out), "--out (row names)")
+    _figure_path(args.plot)
+    own = {os.path.realpath(p) for p in (args.out, _names_path(args.out), args.plot) if p}
     paths = gj.datasets.image_paths(args.folder)
+    skipped = [p for p in paths if os.path.realpath(p) in own]  # this command's own outputs, from an earlier run
+    if skipped:
+        print(f"skipping this command's own output(s): {', '.join(skipped)}", file=sys.stderr)
+        paths = [p for p in paths if p not in skipped]
+    if len(paths) < 2:
+        raise ValueError(f"need at least two images in {args.folder!r}, found {len(paths)}")
     t0 = time.perf_counter()
     # A generator: each shape is prepared as it is loaded, and its full-size copy dropped.
-    shapes = (_load(p, args) for p in tqdm(paths, desc="loading shapes", unit="shape"))
     D = gj.pairwise_distances(
-        shapes, kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, threads=args.threads, loss=args.loss
-    )
+        _loaded(paths, args), kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size,
+        threads=args.threads, loss=args.loss,
+    )  # fmt: skip
     names = [os.path.basename(p) for p in paths]
     names_path = _save_matrix(D, names, args.out)
     print(f"wrote {args.out} ({len(names)}×{len(names)}, {args.kind}) and {names_path} in {time.perf_counter() - t0:.1f} s")
@@ -244,9 +323,13 @@ def _cmd_demo(args) -> int:
     from tqdm import tqdm
 
     import gmds_jax as gj
-    from gmds_jax._files import atomic_path
+    from gmds_jax._files import atomic_path, check_output_folder
     from gmds_jax.plot import _pyplot, plot_partial, plot_shape, plot_shape_space, save_figure
 
+    unknown = [c for c in args.classes if c not in gj.datasets.CLASSES]
+    if unknown:
+        raise ValueError(f"unknown class(es) {', '.join(map(repr, unknown))} in --classes; choose from {', '.join(gj.datasets.CLASSES)}")
+    check_output_folder(args.out, "--out")
     os.makedirs(args.out, exist_ok=True)
     plt = _pyplot()
     rows = []
@@ -342,8 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("shape", help="mesh a silhouette, report it and optionally plot mesh, samples and a geodesic field")
     p.add_argument("image", help="image file (PNG, GIF, BMP, PGM, TIFF, ...)")
     p.add_argument("--plot", metavar="OUT.png", help="write a figure of the mesh, samples and distance field")
-    p.add_argument("--samples", type=int, default=50, help="farthest-point samples to draw (default 50)")
-    p.add_argument("--source", type=int, default=None, help="vertex whose distance field is drawn (default: the last sample)")
+    p.add_argument("--samples", type=_integer(1), default=50, help="farthest-point samples to draw (default 50)")
+    p.add_argument("--source", type=_integer(0), default=None, help="vertex whose distance field is drawn (default: the last sample)")
     _add_mesh_options(p)
     p.set_defaults(func=_cmd_shape)
 
@@ -363,9 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_pair_arguments(p)
     p.add_argument("--plot", metavar="OUT.png", help="write the frontier and the parts with the partial correspondence")
     p.add_argument("--json", action="store_true", help="print one JSON object (salukwadze, lambdas, epsilons, ...)")
-    p.add_argument("--lambdas", type=float, nargs="+", default=None, help="partiality bounds, fractions of the total area (default 0, 0.05, ..., 0.4)")
-    p.add_argument("--delta", type=float, default=0.5, help="membership threshold of the crisp parts (default 0.5)")
-    p.add_argument("--crispness", type=float, default=1.0, help="D / max diameter of the out-of-part terms (>= 1, default 1; larger: crisper parts)")
+    p.add_argument("--lambdas", type=_number(0.0, 1.0), nargs="+", default=None, help="partiality bounds, fractions of the total area (default 0, 0.05, ..., 0.4)")
+    p.add_argument("--delta", type=_number(0.0, 1.0, low_open=True), default=0.5, help="membership threshold of the crisp parts (default 0.5)")
+    p.add_argument("--crispness", type=_number(1.0), default=1.0, help="D / max diameter of the out-of-part terms (>= 1, default 1; larger: crisper parts)")
     p.set_defaults(func=_cmd_partial)
 
     p = sub.add_parser("matrix", help="distance matrix of all images in a folder (rows in sorted file-name order)")
@@ -376,29 +459,39 @@ def build_parser() -> argparse.ArgumentParser:
         help="gh (default, Gromov-Hausdorff), cf (canonical forms), partial (Salukwadze distance; slow: a frontier per pair)",
     )  # fmt: skip
     p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
-    p.add_argument("--batch-size", type=int, default=16, help="pairs per vmapped chunk (default 16)")
-    p.add_argument("--threads", type=int, default=None, help="chunks solved at once (default: 2 on a multi-core CPU, else 1)")
+    p.add_argument("--batch-size", type=_integer(1), default=16, help="pairs per vmapped chunk (default 16)")
+    p.add_argument("--threads", type=_integer(1), default=None, help="chunks solved at once (default: 2 on a multi-core CPU, else 1)")
     _add_mesh_options(p)
     _add_gh_options(p)
     p.set_defaults(func=_cmd_matrix)
 
     p = sub.add_parser("demo", help="run on the built-in articulated shapes and write a small report with figures")
     p.add_argument("--out", default="demo-out", help="output folder (default ./demo-out)")
-    p.add_argument("--n-vertices", type=int, default=800, help="mesh size per shape (default 800)")
+    p.add_argument("--n-vertices", type=_integer(3), default=800, help="mesh size per shape (default 800)")
     p.add_argument("--classes", nargs="+", default=["human", "quadruped", "star"], help="classes in the distance matrix")
-    p.add_argument("--poses", type=int, default=2, help="poses per class in the distance matrix (default 2)")
-    p.add_argument("--n-samples", type=int, default=50, help="samples per shape (default 50)")
+    p.add_argument("--poses", type=_integer(1), default=2, help="poses per class in the distance matrix (default 2)")
+    p.add_argument("--n-samples", type=_integer(3), default=50, help="samples per shape (default 50)")
     p.set_defaults(func=_cmd_demo)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit_:  # --help (0) or a refused argument (2): a return code, as for every other error
+        return exit_.code
     try:
         return args.func(args)
-    except ValueError as err:  # bad input: one clear line, no traceback
+    except (ValueError, OSError, FloatingPointError) as err:  # bad input or a file problem: one clear line, no traceback
+        if isinstance(err, OSError) and err.filename is not None:
+            err = f"{err.filename}: {err.strerror}"
+        elif isinstance(err, OSError) and err.strerror:
+            err = err.strerror
         print(f"gmds-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"gmds-jax {args.command}: interrupted (files already written are complete)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

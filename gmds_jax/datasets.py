@@ -206,6 +206,8 @@ def make_dataset(
     classes: tuple[str, ...] | list[str] = CLASSES, n_poses: int = 5, *, seed: int = 0, **kwargs
 ) -> list[ArticulatedShape]:
     """``n_poses`` random poses (with rotations and reflections) of each class, class-major."""
+    if isinstance(n_poses, bool) or not isinstance(n_poses, (int, np.integer)) or n_poses < 1:
+        raise ValueError(f"n_poses must be a positive integer, got {n_poses!r}")
     rng = np.random.default_rng(seed)
     return [articulated_shape(c, seed=rng, **kwargs) for c in classes for _ in range(n_poses)]
 

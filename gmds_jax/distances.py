@@ -17,10 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._checks import finite_number, positive_int
 from ._jit import jit
 from .geometry.mesh import Shape
 from .losses import check_loss
-from .problems import Sampled, bucket_size, pad_sampled, sampled
+from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
 from .solvers.init import init_method
@@ -99,11 +100,25 @@ _MIRRORED = {**dict(_MIRRORED_PAIRS), **{b: a for a, b in _MIRRORED_PAIRS}}
 
 def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs) -> GMDSOptions:
     """Validated ``GMDSOptions`` (see its docstring for the fields)."""
+    p = None if p is None else finite_number(p, "p")
+    eps = None if eps is None else finite_number(eps, "eps")
     check_loss(loss, p, eps)
-    names = {f.name for f in dataclasses.fields(GMDSOptions)}
-    unknown = set(kwargs) - names
+    defaults = {f.name: f.default for f in dataclasses.fields(GMDSOptions)}
+    unknown = set(kwargs) - set(defaults)
     if unknown:
-        raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(names - {'loss', 'p', 'eps'})}")
+        raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(set(defaults) - {'loss', 'p', 'eps'})}")
+    for name, value in kwargs.items():  # each option of the type of its default (a string "5" fails here, not in XLA)
+        default = defaults[name]
+        if isinstance(default, bool):
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {value!r}")
+            kwargs[name] = bool(value)
+        elif isinstance(default, int) and not (name == "hypothesis_levels" and value is None):
+            kwargs[name] = positive_int(value, name)
+        elif isinstance(default, float):
+            kwargs[name] = finite_number(value, name)
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
     opts = GMDSOptions(loss=loss, p=2.0 if p is None else float(p), eps=1.0 if eps is None else float(eps), **kwargs)
     if opts.init_points < 3 or opts.candidates < 1:
         raise ValueError(f"need init_points >= 3 and candidates >= 1, got {opts.init_points} and {opts.candidates}")
@@ -114,6 +129,8 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
         raise ValueError(f"hypothesis_levels must be >= 1 or None, got {opts.hypothesis_levels}")
     if opts.rounds < 1 or opts.sweeps < 1:
         raise ValueError("rounds and sweeps must be >= 1")
+    if not (opts.descriptor_radius > 0 and opts.mixed_weight >= 0 and opts.descriptor_bins >= 2):
+        raise ValueError("need descriptor_radius > 0, mixed_weight >= 0 and descriptor_bins >= 2")
     if not 1 <= opts.hypotheses <= 4:
         raise ValueError(f"hypotheses must be 1 to 4, got {opts.hypotheses}")
     return opts
@@ -127,11 +144,12 @@ def check_dtypes(*shapes) -> None:
 
 
 def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
+    n_samples = positive_int(n_samples, "n_samples", 3)
     if isinstance(x, Sampled):
         if x.n_samples != n_samples:
             raise ValueError(f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}")
-        if not bool(jnp.all(jnp.isfinite(x.geodesics))):  # ``sampled`` checks Shapes
-            raise ValueError("a prepared shape's geodesic matrix has non-finite entries")
+        D = np.asarray(x.geodesics)  # ``sampled`` checks Shapes
+        check_distance_matrix(D, D.shape[0] if D.ndim == 2 else -1, "a prepared shape's geodesic matrix")
         return x
     if not isinstance(x, Shape):
         raise TypeError(f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}")
@@ -232,6 +250,9 @@ def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None
     """
     if loss not in ("l2", "lp"):
         raise ValueError(f"smooth_distance needs a smooth loss ('l2' or 'lp'), got {loss!r}")
+    for x in (A, B):
+        if not isinstance(x, Sampled):
+            raise TypeError(f"smooth_distance takes Sampled shapes (gmds_jax.sampled(shape, n_samples)), got {type(x).__name__}")
     opts = gmds_options(loss, p=p, **options)
     sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
     return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
@@ -287,9 +308,16 @@ class ParetoResult(_PairMaps):
 
 def partial_options(**kwargs) -> PartialOptions:
     """Validated ``PartialOptions``."""
+    names = {f.name for f in dataclasses.fields(PartialOptions)}
+    if set(kwargs) - names:
+        raise ValueError(f"unknown partial option(s) {sorted(set(kwargs) - names)}; known: {sorted(names)}")
+    for name in ("alternations", "membership_steps"):
+        if name in kwargs:
+            kwargs[name] = positive_int(kwargs[name], name)
+    for name in ("crispness", "membership_p", "membership_step"):
+        if name in kwargs:
+            kwargs[name] = finite_number(kwargs[name], name)
     opts = PartialOptions(**kwargs)
-    if opts.alternations < 1 or opts.membership_steps < 1:
-        raise ValueError("alternations and membership_steps must be >= 1")
     if not opts.crispness >= 1.0:
         raise ValueError(f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {opts.crispness}")
     if not (opts.membership_p >= 1.0 and opts.membership_step > 0):
@@ -299,7 +327,10 @@ def partial_options(**kwargs) -> PartialOptions:
 
 def check_lambdas(lambdas) -> np.ndarray:
     """Sorted float array of partiality bounds in [0, 1]; ``ValueError`` otherwise."""
-    lam = np.asarray(lambdas, dtype=np.float64)
+    try:
+        lam = np.asarray(lambdas, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"lambdas must be numbers in [0, 1], got {lambdas!r}") from None
     if lam.ndim != 1 or lam.size == 0:
         raise ValueError(f"lambdas must be a non-empty 1-D sequence, got shape {lam.shape}")
     if not np.all(np.isfinite(lam)) or lam.min() < 0 or lam.max() > 1:
@@ -345,6 +376,7 @@ def partial_similarity(
     attaining the Salukwadze distance.  Symmetric: ``partial_similarity(b, a)`` gives the same
     frontier (pairs are solved in a canonical order).
     """
+    delta = finite_number(delta, "delta")
     if not 0.0 < delta <= 1.0:
         raise ValueError(f"delta must be in (0, 1], got {delta}")
     lam = check_lambdas(lambdas)

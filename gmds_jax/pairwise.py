@@ -139,7 +139,7 @@ def pairwise_distances(
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-    if not isinstance(batch_size, int) or batch_size < 1:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
     if threads is None:
         threads = 2 if jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
@@ -149,6 +149,9 @@ def pairwise_distances(
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
         popts = partial_options(**{k: options.pop(k) for k in ("alternations", "crispness") if k in options})
+    if kind == "cf" and (options or loss != "linf"):  # nothing is silently ignored
+        stray = sorted(options) + (["loss"] if loss != "linf" else [])
+        raise ValueError(f"kind='cf' (canonical forms, SMACOF) takes no GMDS or partial options, got {stray}")
     opts = gmds_options(loss, **options) if kind != "cf" else None
     # The input is read once: an iterator of shapes (as the command line passes) is prepared
     # one shape at a time, and only the prepared copies stay in memory.
@@ -169,38 +172,40 @@ def pairwise_distances(
     second = np.where(first == i_up, j_up, i_up)
     D = np.zeros((K, K))
     bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
-    if kind == "cf":
-        forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
-        for k, n, a, b in _chunks(first, second, max(batch_size, 64)):
-            D[first[k : k + n], second[k : k + n]] = np.asarray(_cf_chunk(forms, a, b))[:n]
-            bar.update(n)
-    else:
-        stacks, group, position = _group_stacks(prepared, release=True)  # frees the prepared copies
-        jobs = []  # (rows, columns, stack a, stack b, indices a, indices b) per chunk
-        for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
-            sel = (group[first] == ga) & (group[second] == gb)
-            src_a, src_b = first[sel], second[sel]
-            # No bigger chunks than there are pairs (small jobs compute no padding pairs).
-            for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
-                jobs.append(((ga, gb, len(a)), src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
+    try:  # the bar is closed (its line ended) before an error propagates
+        if kind == "cf":
+            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
+            for k, n, a, b in _chunks(first, second, max(batch_size, 64)):
+                D[first[k : k + n], second[k : k + n]] = np.asarray(_cf_chunk(forms, a, b))[:n]
+                bar.update(n)
+        else:
+            stacks, group, position = _group_stacks(prepared, release=True)  # frees the prepared copies
+            jobs = []  # (rows, columns, stack a, stack b, indices a, indices b) per chunk
+            for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
+                sel = (group[first] == ga) & (group[second] == gb)
+                src_a, src_b = first[sel], second[sel]
+                # No bigger chunks than there are pairs (small jobs compute no padding pairs).
+                for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
+                    jobs.append(((ga, gb, len(a)), src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
 
-        def solve(job):
-            _, rows, cols, stack_a, stack_b, a, b = job
-            D[rows, cols] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
-            return len(rows)
+            def solve(job):
+                _, rows, cols, stack_a, stack_b, a, b = job
+                D[rows, cols] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
+                return len(rows)
 
-        compiled = set()
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            futures = []
-            for job in jobs:
-                if job[0] in compiled:
-                    futures.append(pool.submit(solve, job))
-                else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
-                    bar.update(solve(job))
-                    compiled.add(job[0])
-            for future in as_completed(futures):
-                bar.update(future.result())
-    bar.close()
+            compiled = set()
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                futures = []
+                for job in jobs:
+                    if job[0] in compiled:
+                        futures.append(pool.submit(solve, job))
+                    else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
+                        bar.update(solve(job))
+                        compiled.add(job[0])
+                for future in as_completed(futures):
+                    bar.update(future.result())
+    finally:
+        bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
     if not np.all(np.isfinite(D)):
         raise FloatingPointError("non-finite distances; check the shapes' geodesic matrices")

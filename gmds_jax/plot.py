@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 import os
 
 import numpy as np
@@ -31,13 +32,25 @@ def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | No
         _, ax = plt.subplots(figsize=(6, 6))
     v = np.asarray(shape.vertices)
     f = np.asarray(shape.faces)
+    V = len(v)
+    try:
+        index = None if isinstance(source, (bool, np.bool_)) else operator.index(source)  # ints, 0-d integer arrays
+    except TypeError:
+        index = None
+    if index is None or not 0 <= index < V:
+        raise ValueError(f"plot_shape: source must be a vertex index in [0, {V - 1}], got {source!r}")
+    source = index
+    if samples is not None:
+        samples = np.asarray(samples)
+        if samples.ndim != 1 or not np.issubdtype(samples.dtype, np.integer) or (samples.size and not (0 <= samples.min() and samples.max() < V)):
+            raise ValueError(f"plot_shape: samples must be a 1-D array of vertex indices in [0, {V - 1}]")
     d = np.asarray(shape.geodesics[source])
     tpc = ax.tripcolor(v[:, 0], v[:, 1], f, d, shading="gouraud", cmap="viridis")
     ax.tricontour(v[:, 0], v[:, 1], f, d, levels=12, colors="white", linewidths=0.6)
     ax.triplot(v[:, 0], v[:, 1], f, color="k", lw=0.15, alpha=0.5)
     ax.plot(*v[source], marker="*", color="red", ms=14, mec="white", label="source")
     if samples is not None:
-        s = v[np.asarray(samples)]
+        s = v[samples]
         ax.scatter(s[:, 0], s[:, 1], s=18, c="orange", edgecolors="k", linewidths=0.5, zorder=3, label="FPS samples")
     ax.set_aspect("equal")
     ax.invert_yaxis()
@@ -167,6 +180,13 @@ def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space 
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 6))
     D = np.asarray(D, dtype=np.float64)
+    if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] < 3:
+        raise ValueError(f"plot_shape_space needs a square (K, K) distance matrix with K >= 3, got shape {D.shape}")
+    if not np.all(np.isfinite(D)):
+        raise ValueError("plot_shape_space: the distance matrix has non-finite entries")
+    for what, seq in (("names", names), ("labels", labels)):
+        if seq is not None and len(seq) != D.shape[0]:
+            raise ValueError(f"plot_shape_space: {len(seq)} {what} for a {D.shape[0]}×{D.shape[0]} matrix")
     X = np.asarray(classical_mds(jnp.asarray(D, jnp.float32), 2))
     if labels is not None:
         uniq = sorted(set(labels))
@@ -185,10 +205,21 @@ def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space 
     return ax
 
 
+def figure_suffixes() -> tuple[str, ...]:
+    """File extensions (lower case, no dot) that ``save_figure`` can write."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(FigureCanvasBase.get_supported_filetypes())
+
+
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
-    """Save a figure atomically (complete file or none) and close it."""
+    """Save a figure atomically (complete file or none) and close it.  The format comes
+    from the extension (``figure_suffixes()``; none: PNG)."""
     plt = _pyplot()
-    ext = os.path.splitext(os.fspath(path))[1].lstrip(".") or "png"
+    ext = os.path.splitext(os.fspath(path))[1].lstrip(".").lower() or "png"
+    if ext not in figure_suffixes():
+        plt.close(fig)
+        raise ValueError(f"cannot write a figure as {os.fspath(path)!r}: unsupported extension .{ext}; use one of {', '.join(figure_suffixes())}")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=ext)
     plt.close(fig)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from ._checks import positive_int
 from .geometry.mesh import Shape
 
 __all__ = ["Sampled", "StackedGeodesics", "sampled", "pad_sampled", "stack_padded", "bucket_size", "stack", "select"]
@@ -137,6 +138,16 @@ def _balls(to_samples: np.ndarray, area_fractions: np.ndarray, dtype):
     return dist.astype(dtype), np.cumsum(w, axis=1).astype(dtype), np.cumsum(w * dist, axis=1).astype(dtype)
 
 
+def check_distance_matrix(D: np.ndarray, V: int, what: str) -> None:
+    """``ValueError`` unless ``D`` is a (V, V) matrix of finite, non-negative distances."""
+    if D.shape != (V, V):
+        raise ValueError(f"{what} has shape {D.shape}, expected ({V}, {V}) for {V} vertices")
+    if not np.all(np.isfinite(D)):
+        raise ValueError(f"{what} has non-finite entries (NaN or inf: is the mesh connected?)")
+    if D.min() < 0:
+        raise ValueError(f"{what} has negative entries (min {D.min():.3g}); distances are >= 0")
+
+
 def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) -> Sampled:
     """Prepare ``shape`` for GMDS with ``n_samples`` farthest-point samples (host).
 
@@ -146,13 +157,11 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     folder of shapes of many sizes compiles nothing.
     """
     V = shape.n_vertices
-    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 3:
-        raise ValueError(f"n_samples must be an integer >= 3, got {n_samples!r}")
+    n_samples = positive_int(n_samples, "n_samples", 3)
     if n_samples > V:
         raise ValueError(f"n_samples={n_samples} exceeds the shape's {V} mesh vertices; load it with more vertices")
     D = np.asarray(shape.geodesics)
-    if not np.all(np.isfinite(D)):
-        raise ValueError("the shape's geodesic matrix has non-finite entries")
+    check_distance_matrix(D, V, "the shape's geodesic matrix")
     s = 1.0 if scale is None else float(scale)
     if not np.isfinite(s) or s <= 0:
         raise ValueError(f"scale must be a positive number, got {scale!r}")

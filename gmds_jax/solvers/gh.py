@@ -288,7 +288,8 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: P
     sizes = levels_for(N, opts.init_points)
     n0 = sizes[0]
     n_hyp = opts.hypotheses if opts.reflections else 1
-    search = (n0, opts.candidates, opts.descriptor_radius, opts.descriptor_bins)
+    # No more candidates than B has samples (n_samples may be as small as 3).
+    search = (n0, min(opts.candidates, M), opts.descriptor_radius, opts.descriptor_bins)
     part_ab = part_ba = None
     if parts is not None:
         part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)

@@ -1,0 +1,171 @@
+"""Bad values through the Python API: a clear ValueError/TypeError before any solve, never
+an error from inside XLA or a silent number."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gmds_jax as gj
+from gmds_jax import datasets
+from gmds_jax.problems import sampled
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return tuple(gj.load_shape(datasets.articulated_shape(c, seed=s).mask, n_vertices=150) for c, s in (("quadruped", 1), ("star", 2)))
+
+
+def test_very_few_samples_solve(pair):
+    """3 samples (fewer than the 5 descriptor candidates): a distance, zero for a shape and
+    itself, symmetric."""
+    a, b = pair
+    d = gj.gromov_hausdorff(a, b, n_samples=3)
+    assert float(d.distance) > 0 and float(gj.gromov_hausdorff(b, a, n_samples=3).distance) == float(d.distance)
+    assert float(gj.gromov_hausdorff(a, a, n_samples=3).distance) == 0.0
+
+
+@pytest.mark.parametrize("n", [2, 0, -1, 3.0, "50", True, None, 10_000])
+def test_bad_sample_counts(pair, n):
+    with pytest.raises(ValueError, match="n_samples"):
+        gj.gromov_hausdorff(*pair, n_samples=n)
+
+
+def test_sample_count_as_a_jax_integer(pair):
+    a, _ = pair
+    assert sampled(a, jnp.array(7)).n_samples == 7
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (dict(rounds="6"), "rounds must be an integer"),
+        (dict(rounds=2.5), "rounds must be an integer"),
+        (dict(sweeps=True), "sweeps must be an integer"),
+        (dict(init_points=0), "init_points must be >= 1"),
+        (dict(candidates=-3), "candidates must be >= 1"),
+        (dict(reflections="yes"), "reflections must be True or False"),
+        (dict(descriptor_radius=float("nan")), "descriptor_radius must be finite"),
+        (dict(descriptor_radius=-1.0), "descriptor_radius > 0"),
+        (dict(mixed_weight="1"), "mixed_weight must be a number"),
+        (dict(init=3), "init must be a string"),
+        (dict(init="best"), "init must be one of"),
+        (dict(hypothesis_levels=0), "hypothesis_levels must be >= 1"),
+        (dict(loss="lp", p="3"), "p must be a number"),
+        (dict(loss="huber", eps=float("inf")), "eps must be finite"),
+        (dict(loss="L2"), "loss must be one of"),
+        (dict(lambdas=[0.1]), "unknown GMDS option"),
+    ],
+)
+def test_bad_gmds_options(pair, options, match):
+    with pytest.raises(ValueError, match=match):
+        gj.gromov_hausdorff(*pair, **options)
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (dict(crispness=float("inf")), "crispness must be finite"),
+        (dict(crispness=float("nan")), "crispness must be finite"),
+        (dict(crispness=0.5), "crispness"),
+        (dict(crispness="2"), "crispness must be a number"),
+        (dict(delta="0.5"), "delta must be a number"),
+        (dict(delta=float("nan")), "delta must be finite"),
+        (dict(delta=0.0), r"delta must be in \(0, 1\]"),
+        (dict(alternations=0), "alternations must be >= 1"),
+        (dict(alternations=2.0), "alternations must be an integer"),
+        (dict(lambdas=[0.1, 1.5]), "lambdas"),
+        (dict(lambdas=[]), "lambdas"),
+        (dict(lambdas=["a"]), "lambdas must be numbers"),
+        (dict(lambdas="0.1"), "lambdas"),
+        (dict(lambdas=[0.1, float("nan")]), "lambdas"),
+    ],
+)
+def test_bad_partial_options(pair, options, match):
+    with pytest.raises(ValueError, match=match):
+        gj.partial_similarity(*pair, **options)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(kind="cf", lambdas=[0.1]), r"kind='cf'.*\['lambdas'\]"),
+        (dict(kind="cf", rounds=3), r"kind='cf'.*\['rounds'\]"),
+        (dict(kind="cf", loss="l2"), r"kind='cf'.*\['loss'\]"),
+        (dict(kind="gh", lambdas=[0.1]), "unknown GMDS option"),
+        (dict(kind="gh", crispness=2.0), "unknown GMDS option"),
+        (dict(kind="partial", crispness=float("inf")), "crispness must be finite"),
+        (dict(kind="distance"), "kind must be one of"),
+        (dict(batch_size=0), "batch_size"),
+        (dict(batch_size=True), "batch_size"),
+        (dict(threads=0), "threads"),
+        (dict(normalize="unit"), "normalize"),
+    ],
+)
+def test_bad_pairwise_options(pair, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gj.pairwise_distances(list(pair), progress=False, **kwargs)
+
+
+@pytest.mark.parametrize("bad", ["mask", "path", "polygon"])
+def test_pairwise_of_non_shapes_is_a_type_error(pair, bad):
+    x = {"mask": datasets.articulated_shape("star", seed=0).mask, "path": "star.png", "polygon": np.eye(3)[:, :2]}[bad]
+    for f in (lambda: gj.pairwise_distances([pair[0], x], progress=False), lambda: gj.gromov_hausdorff(pair[0], x)):
+        with pytest.raises(TypeError, match="expected a Shape"):
+            f()
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda D: -D, "negative entries"),
+        (lambda D: D.at[3, 5].set(jnp.nan), "non-finite"),
+        (lambda D: D.at[0, 1].set(jnp.inf), "non-finite"),
+        (lambda D: D[:, :-1], "has shape"),
+    ],
+)
+def test_bad_geodesic_matrices_are_refused(pair, edit, match):
+    a, b = pair
+    broken = eqx.tree_at(lambda s: s.geodesics, a, edit(a.geodesics))
+    with pytest.raises(ValueError, match=match):
+        gj.gromov_hausdorff(broken, b)
+    A = sampled(a, 50)
+    with pytest.raises(ValueError, match=match):  # a prepared shape edited afterwards
+        gj.gromov_hausdorff(eqx.tree_at(lambda s: s.geodesics, A, edit(A.geodesics)), b)
+
+
+def test_smooth_distance_names_what_it_takes(pair):
+    with pytest.raises(TypeError, match="smooth_distance takes Sampled shapes"):
+        gj.smooth_distance(*pair)
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda a: gj.plot.plot_shape(a, source=10**6), "source must be a vertex index"),
+        (lambda a: gj.plot.plot_shape(a, source=-1), "source must be a vertex index"),
+        (lambda a: gj.plot.plot_shape(a, source=2.0), "source must be a vertex index"),
+        (lambda a: gj.plot.plot_shape(a, samples=[0, 10**6]), "samples must be a 1-D array of vertex indices"),
+        (lambda a: gj.plot.plot_shape(a, samples=[0.5]), "samples must be a 1-D array of vertex indices"),
+        (lambda a: gj.plot.plot_shape_space(np.zeros((1, 1))), "K >= 3"),
+        (lambda a: gj.plot.plot_shape_space(np.zeros((3, 4))), "square"),
+        (lambda a: gj.plot.plot_shape_space(np.full((3, 3), np.nan)), "non-finite"),
+        (lambda a: gj.plot.plot_shape_space(np.zeros((3, 3)), labels=[1]), "1 labels for a 3×3 matrix"),
+        (lambda a: gj.plot.save_figure(gj.plot._pyplot().figure(), "figure.xyz"), "unsupported extension .xyz"),
+        (lambda a: datasets.make_dataset(["star"], 0), "n_poses must be a positive integer"),
+        (lambda a: datasets.make_dataset(["unicorn"], 2), "unknown class 'unicorn'"),
+    ],
+)
+def test_bad_plot_and_dataset_arguments(pair, call, match):
+    import gmds_jax.plot  # noqa: F401  (gj.plot)
+
+    with pytest.raises(ValueError, match=match):
+        call(pair[0])
+
+
+def test_plot_shape_takes_a_jax_index(pair):
+    import gmds_jax.plot  # noqa: F401
+
+    samples = gj.farthest_point_sampling(pair[0].geodesics, 5)
+    ax = gj.plot.plot_shape(pair[0], samples=samples, source=samples[1])
+    gj.plot._pyplot().close(ax.figure)
