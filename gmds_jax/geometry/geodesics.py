@@ -32,8 +32,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
-from .mesh import boundary_loops, face_neighbors, polygon_corners
+from .._checks import float_dtype, positive_int
+from .mesh import boundary_loops, face_neighbors, polygon_corners, signed_double_areas
 
 __all__ = ["geodesic_matrix", "exact_geodesics", "marching_geodesics", "METHODS", "DEFAULT_METHOD"]
 
@@ -358,7 +361,8 @@ def _triangle_update_tables(vertices: np.ndarray, faces: np.ndarray):
         lab = np.linalg.norm(vertices[b] - vertices[a], axis=1)
         lac = np.linalg.norm(vertices[c] - vertices[a], axis=1)
         lbc = np.linalg.norm(vertices[c] - vertices[b], axis=1)
-        cx = (lac**2 - lbc**2 + lab**2) / (2 * lab)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a zero-length edge has no frame (inf, NaN): never causal
+            cx = (lac**2 - lbc**2 + lab**2) / (2 * lab)
         cy = np.sqrt(np.maximum(lac**2 - cx**2, 0.0))
         out.append(np.stack([a, b, c], 1))
         out.append(np.stack([lab, lac, lbc, cx, cy], 1))
@@ -446,6 +450,95 @@ def _as_mesh(shape_or_mesh):
     return vertices, faces
 
 
+def _boundary_meeting(a: np.ndarray, b: np.ndarray, ends: np.ndarray) -> tuple[int, int] | None:
+    """Two boundary edges [a_i, b_i], [a_j, b_j] (E, 2) that share no vertex (``ends`` (E, 2),
+    vertex indices) yet cross or touch, or None.
+
+    Sort and sweep along the longer side of the bounding box: only edges whose extents along
+    it overlap are tested (a few per edge on a silhouette, so about O(E log E))."""
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    along = int(np.argmax(np.ptp(lo, axis=0)))
+    order = np.argsort(lo[:, along], kind="stable")
+    end = np.searchsorted(lo[order, along], hi[order, along], side="right")  # sorted edges k+1..end-1 start inside edge k
+    count = end - np.arange(len(order)) - 1
+    first = np.repeat(np.arange(len(order)), count)
+    second = first + 1 + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    i, j = order[first], order[second]
+    across = 1 - along
+    share = (ends[i, :, None] == ends[j, None, :]).any((1, 2))
+    keep = (lo[i, across] <= hi[j, across]) & (lo[j, across] <= hi[i, across]) & ~share
+    i, j = i[keep], j[keep]
+    # Closed segments meet iff each one's ends are not strictly on one side of the other's
+    # line (collinear pairs: the extent tests above decide).
+    o1, o2 = _cross(b[i] - a[i], a[j] - a[i]), _cross(b[i] - a[i], b[j] - a[i])
+    o3, o4 = _cross(b[j] - a[j], a[i] - a[j]), _cross(b[j] - a[j], b[i] - a[j])
+    hit = np.flatnonzero((o1 * o2 <= 0) & (o3 * o4 <= 0))
+    return (int(i[hit[0]]), int(j[hit[0]])) if len(hit) else None
+
+
+def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
+    """Boundary loops (outer CCW, holes CW) of a mesh that covers one polygon region (holes
+    allowed) exactly once, or ``ValueError`` saying what else it is.
+
+    The exact method computes distances inside the polygon its boundary encloses, which is
+    the mesh's own geometry only for such a mesh.  A mesh with triangles that are all
+    counter-clockwise (clockwise: flipped first) and meet edge to edge at most once per side,
+    connected through edges, whose boundary loops are simple and disjoint with one of them
+    counter-clockwise, covers every point once: that is what is checked, in O(F log F).
+    """
+
+    def refuse(problem: str):
+        raise ValueError(
+            f"geodesic_matrix(method='exact'): the mesh must be one polygon region (holes allowed) covered once "
+            f"by its triangles, but {problem}; method='marching' works on any triangle mesh"
+        )
+
+    used = np.zeros(len(vertices), bool)
+    used[faces] = True
+    if not used.all():
+        count, first = np.count_nonzero(~used), int(np.argmin(used))
+        refuse(f"vertex {first} belongs to no triangle" if count == 1 else f"{count} vertices (the first: {first}) belong to no triangle")
+    area2 = signed_double_areas(vertices, faces)
+    if area2.sum() < 0:  # consistently clockwise: the same region
+        faces, area2 = faces[:, ::-1], -area2
+    if (area2 <= 0).any():
+        count, first = np.count_nonzero(area2 <= 0), int(np.argmax(area2 <= 0))
+        refuse(
+            f"face {first} is flipped against the others or has zero area (the mesh folds over)"
+            if count == 1
+            else f"{count} faces (the first: {first}) are flipped against the others or have zero area (the mesh folds over)"
+        )
+    edges = np.stack([faces.ravel(), np.roll(faces, -1, axis=1).ravel()], 1)
+    keys, counts = np.unique(edges[:, 0] * len(vertices) + edges[:, 1], return_counts=True)
+    if counts.max() > 1:
+        u, v = divmod(int(keys[np.argmax(counts)]), len(vertices))
+        refuse(f"edge ({u}, {v}) has {counts.max()} triangles on the same side (overlapping or repeated triangles)")
+    neighbors = face_neighbors(faces)
+    f, k = np.nonzero(neighbors >= 0)
+    adjacency = coo_matrix((np.ones(len(f)), (f, neighbors[f, k])), shape=(len(faces), len(faces)))
+    pieces = connected_components(adjacency, directed=False)[0]
+    if pieces > 1:
+        refuse(f"its triangles form {pieces} separate pieces (not connected through edges)")
+    f, k = np.nonzero(neighbors < 0)
+    ends = np.stack([faces[f, k], faces[f, (k + 1) % 3]], 1)  # boundary edges, shape on the left
+    starts = np.bincount(ends[:, 0], minlength=len(vertices))
+    if starts.max() > 1:
+        refuse(f"its boundary touches itself at vertex {int(np.argmax(starts))} (two parts meet at a corner)")
+    meeting = _boundary_meeting(vertices[ends[:, 0]], vertices[ends[:, 1]], ends)
+    if meeting is not None:
+        refuse(f"its boundary crosses or touches itself (edges {tuple(ends[meeting[0]].tolist())} and {tuple(ends[meeting[1]].tolist())})")
+    loops = boundary_loops(faces, neighbors)
+    loop_area2 = np.array([np.sum(_cross(vertices[loop], vertices[np.roll(loop, -1)])) for loop in loops])
+    # Simple disjoint loops: each point is covered by as many triangles as CCW loops around it
+    # minus CW ones; with one CCW loop, at most once.
+    if np.count_nonzero(loop_area2 > 0) > 1:
+        refuse(
+            f"its triangles overlap (they cover {area2.sum() / 2:.6g} units² in all; its boundary encloses "
+            f"{(2 * loop_area2.max() - np.abs(loop_area2).sum()) / 2:.6g})"
+        )
+    return loops
+
+
 def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, chunk: int | None = None) -> jax.Array:
     """All-pairs geodesic (inner) distance matrix (V, V) of a planar triangle mesh.
 
@@ -454,7 +547,9 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
       method: ``"exact"`` (default: exact inner distances of the polygon — the most
         accurate, and faster than scipy's Dijkstra on the mesh edges from ~1000 vertices
         up: about 0.3× its time at 2,500 vertices on a 130-edge polygon, 0.4-0.5× at 500) or
-        ``"marching"`` (FMM-like triangle updates; works on any triangle mesh).
+        ``"marching"`` (FMM-like triangle updates; works on any triangle mesh).  Exact
+        raises ``ValueError`` for a mesh that is not one polygon region covered once by its
+        triangles (unused vertices, separate pieces, overlapping or folded triangles).
       dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
       chunk: exact: tile side (vertices are reordered so that each tile is compact; work
         per tile pair ∝ chunk² · (its candidate edges + corners), memory O(V² + V · E));
@@ -466,6 +561,9 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    dtype = float_dtype(dtype)
+    if chunk is not None:
+        chunk = positive_int(chunk, "geodesic_matrix: chunk")
     vertices, faces = _as_mesh(shape)
     # Centre in float64 before any float32 cast: rounding then depends on the shape's
     # extent, not on where it sits in the plane (translation invariance to the last bits).
@@ -474,7 +572,7 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
     if method == "exact":
         chunk = chunk or 128
         Vp = _bucket(V, chunk)
-        loops = boundary_loops(faces, face_neighbors(faces))
+        loops = _polygon_boundary(vertices, faces)
         edges, w_out, w_in, reflex = polygon_corners(vertices, loops)
         edges = _pushed_edges(edges, 1e-5 * np.abs(vertices).max())  # half the kernel's line tolerance
         slot, src = _spatial_tiles(vertices, Vp // chunk, chunk)
