@@ -57,7 +57,7 @@ def _figure_path(path: str | None, option: str = "--plot") -> str | None:
 def _add_mesh_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-vertices", type=_integer(3), default=1000, help="target mesh size (±10%%), default 1000")
     p.add_argument("--threshold", type=_number(), default=None, help="grey threshold (default: mid-grey)")
-    p.add_argument("--foreground", choices=("auto", "dark", "light"), default="auto", help="shape polarity (default: from the border)")
+    p.add_argument("--foreground", choices=("auto", "dark", "light"), default="auto", help="shape polarity (default: in a grey image the class that does not cover most of the border; in a 0/1 image the 1s)")
     p.add_argument("--geodesics", choices=("exact", "marching"), default="exact", help="geodesic method (default: exact)")
 
 

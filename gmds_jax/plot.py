@@ -180,8 +180,8 @@ def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space 
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 6))
     D = np.asarray(D, dtype=np.float64)
-    if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] < 3:
-        raise ValueError(f"plot_shape_space needs a square (K, K) distance matrix with K >= 3, got shape {D.shape}")
+    if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] < 2:
+        raise ValueError(f"plot_shape_space needs a square (K, K) distance matrix with K >= 2, got shape {D.shape}")
     if not np.all(np.isfinite(D)):
         raise ValueError("plot_shape_space: the distance matrix has non-finite entries")
     for what, seq in (("names", names), ("labels", labels)):

@@ -147,7 +147,7 @@ def test_smooth_distance_names_what_it_takes(pair):
         (lambda a: gj.plot.plot_shape(a, source=2.0), "source must be a vertex index"),
         (lambda a: gj.plot.plot_shape(a, samples=[0, 10**6]), "samples must be a 1-D array of vertex indices"),
         (lambda a: gj.plot.plot_shape(a, samples=[0.5]), "samples must be a 1-D array of vertex indices"),
-        (lambda a: gj.plot.plot_shape_space(np.zeros((1, 1))), "K >= 3"),
+        (lambda a: gj.plot.plot_shape_space(np.zeros((1, 1))), "K >= 2"),
         (lambda a: gj.plot.plot_shape_space(np.zeros((3, 4))), "square"),
         (lambda a: gj.plot.plot_shape_space(np.full((3, 3), np.nan)), "non-finite"),
         (lambda a: gj.plot.plot_shape_space(np.zeros((3, 3)), labels=[1]), "1 labels for a 3×3 matrix"),

@@ -5,7 +5,8 @@ CPU, most of a ``gmds-jax matrix`` run's preparation; the geodesics are recomput
 ms, exact) because they are V² numbers (4 MB at 1000 vertices) where the mesh is a few KB.
 ``load_shape`` looks an image file up by the SHA-256 of its bytes, the meshing options and a
 hash of the meshing code, so an edited image, other options or another library version mesh
-anew.  Warnings raised while meshing (e.g. several components) are stored and raised again.
+anew.  Warnings raised while meshing (e.g. several components) are stored with their
+category and raised again (deprecations, which are about library code, are not).
 
 * ``GMDS_JAX_MESH_CACHE=/some/dir``: use that folder;
 * ``GMDS_JAX_MESH_CACHE=off`` (or ``0``, ``false``, ``no``, ``none``): no cache;
@@ -17,6 +18,7 @@ rewritten, and a folder that cannot be written costs only the caching.
 
 from __future__ import annotations
 
+import builtins
 import hashlib
 import os
 import warnings
@@ -61,21 +63,38 @@ def cached_mesh(path, options: dict, build):
         return build()
     try:
         with np.load(file, allow_pickle=False) as z:
-            vertices, faces, messages = z["vertices"], z["faces"], [str(m) for m in z["warnings"]]
-        for message in messages:
-            warnings.warn(message, stacklevel=3)
+            vertices, faces = z["vertices"], z["faces"]
+            stored = list(zip(z["warning_categories"].tolist(), z["warnings"].tolist()))
+        for category, message in stored:
+            warnings.warn(message, _warning_category(category), stacklevel=3)
         return vertices, faces
     except Exception:  # absent, truncated or from another format: mesh (again)
         pass
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        vertices, faces = build()
-    for w in caught:  # raised as usual, and stored for the next load
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            vertices, faces = build()
+    finally:
+        for w in caught:  # raised as usual, and stored for the next load
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    about_image = [w for w in caught if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
     try:
         with atomic_path(file) as tmp:
             with open(tmp, "wb") as fh:
-                np.savez(fh, vertices=vertices, faces=faces, warnings=np.array([str(w.message) for w in caught], dtype=str))
+                np.savez(
+                    fh,
+                    vertices=vertices,
+                    faces=faces,
+                    warnings=np.array([str(w.message) for w in about_image], dtype=str),
+                    warning_categories=np.array([w.category.__name__ for w in about_image], dtype=str),
+                )
     except OSError as err:
         warnings.warn(f"gmds_jax: could not store a mesh in {folder}: {err}", stacklevel=3)
     return vertices, faces
+
+
+def _warning_category(name: str) -> type[Warning]:
+    """A built-in warning class by name (others, e.g. PIL's, come back as UserWarning)."""
+    category = getattr(builtins, name, None)
+    return category if isinstance(category, type) and issubclass(category, Warning) else UserWarning

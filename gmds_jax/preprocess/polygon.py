@@ -7,12 +7,17 @@ boundary, counter-clockwise in xy (positive signed area); the others are holes, 
 
 from __future__ import annotations
 
+import reprlib
 import warnings
 
 import numpy as np
 
+from .._checks import finite_number
+
 __all__ = [
     "mask_to_polygon",
+    "check_polygon_options",
+    "numbers_of",
     "validate_polygon",
     "polygon_area",
     "points_in_polygon",
@@ -21,6 +26,7 @@ __all__ = [
 ]
 
 MIN_PIXELS = 30  # below this a silhouette has too little area to mesh
+ON_MULTIPLE = ("warn", "error", "ignore")
 
 
 def signed_area(ring: np.ndarray) -> float:
@@ -98,7 +104,48 @@ def _clean_ring(ring: np.ndarray, scale: float) -> np.ndarray:
     if len(ring) > 1 and np.allclose(ring[0], ring[-1], atol=1e-12 * scale):
         ring = ring[:-1]
     step = np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)
-    return ring[step > 1e-12 * scale] if len(ring) > 1 else ring
+    distinct = ring[step > 1e-12 * scale]
+    return distinct if len(distinct) else ring[:1]  # all the same point: one distinct point
+
+
+def numbers_of(a: np.ndarray, what: str) -> np.ndarray:
+    """An object array of real numbers as float64, or ``ValueError`` "{what}, got ..." (numpy
+    would turn None into NaN and fail on other objects with its own message)."""
+    for v in a.flat:
+        if not isinstance(v, (int, float, np.integer, np.floating, np.bool_)):
+            raise ValueError(f"{what}, got an object array holding {reprlib.repr(v)}")
+    try:
+        return a.astype(np.float64)
+    except OverflowError:
+        raise ValueError(f"{what}, got an integer too large for a float") from None
+
+
+def _ring_array(ring, k: int) -> np.ndarray:
+    """Ring ``k`` as an (n, 2) float64 array, or ``ValueError`` saying what it is instead."""
+    try:
+        r = np.asarray(ring)
+    except ValueError:  # ragged
+        raise ValueError(f"polygon ring {k} must be an (n, 2) array of xy vertices, got {reprlib.repr(ring)}") from None
+    if r.dtype == object:
+        r = numbers_of(r, f"polygon ring {k} must hold xy coordinates (numbers)")
+    if r.dtype.kind not in "biuf":
+        raise ValueError(f"polygon ring {k} must hold real xy coordinates, got dtype {r.dtype}")
+    if r.ndim != 2 or r.shape[1] != 2:
+        raise ValueError(f"polygon ring {k} must be an (n, 2) array of xy vertices, got shape {r.shape}")
+    return r.astype(np.float64)
+
+
+def _rings(source) -> list:
+    """The rings of a polygon given as one ring (array or list of points) or a list of rings."""
+    if isinstance(source, (list, tuple)):
+        try:
+            points = np.asarray(source)
+        except ValueError:  # rings of different lengths
+            return list(source)
+        return list(source) if points.ndim == 3 or len(source) == 0 else [points]
+    if isinstance(source, np.ndarray) and source.ndim == 3:
+        return list(source)
+    return [source]
 
 
 def validate_polygon(source) -> list[np.ndarray]:
@@ -107,26 +154,28 @@ def validate_polygon(source) -> list[np.ndarray]:
     Raises ``ValueError`` for fewer than 3 points, NaN/inf coordinates, zero area,
     self-intersections, or holes outside the outer ring.
     """
-    rings_in = [source] if isinstance(source, np.ndarray) and source.ndim == 2 else list(source)
+    rings_in = _rings(source)
+    if not rings_in:
+        raise ValueError("polygon has no rings: expected an (n, 2) array of xy vertices or a list of them")
     rings = []
     for k, r in enumerate(rings_in):
-        r = np.asarray(r, dtype=np.float64)
-        if r.ndim != 2 or r.shape[1] != 2:
-            raise ValueError(f"polygon ring {k} must have shape (n, 2), got {r.shape}")
+        r = _ring_array(r, k)
         if not np.all(np.isfinite(r)):
             raise ValueError(f"polygon ring {k} has NaN or infinite coordinates")
         scale = max(1.0, float(np.abs(r).max())) if r.size else 1.0
         r = _clean_ring(r, scale)
         if len(r) < 3:
-            raise ValueError(f"polygon ring {k} has {len(r)} distinct points; at least 3 are needed")
+            raise ValueError(f"polygon ring {k} has {len(r)} distinct point{'' if len(r) == 1 else 's'}; at least 3 are needed")
         spread = np.linalg.svd(r - r.mean(0), compute_uv=False)
         if spread[1] <= 1e-12 * scale:
             raise ValueError(f"polygon ring {k} has zero area (collinear points)")
-        if not is_simple([r]):
-            raise ValueError(f"polygon ring {k} is self-intersecting")
         want_ccw = k == 0
         if (signed_area(r) > 0) != want_ccw:
             r = r[::-1].copy()
+        # Tested as oriented: the float crossing test can differ on a reversed ring, and the
+        # test of all rings below must not blame holes for the outer ring's own touch.
+        if not is_simple([r]):
+            raise ValueError(f"polygon ring {k} is self-intersecting")
         rings.append(r)
     if not is_simple(rings):
         raise ValueError("polygon rings intersect: holes touch each other or the outer ring")
@@ -134,6 +183,26 @@ def validate_polygon(source) -> list[np.ndarray]:
         if not points_in_polygon(hole[:1], rings[:1])[0]:
             raise ValueError(f"hole {k} lies outside the outer ring")
     return rings
+
+
+def _pixels(value, name: str) -> float:
+    """``value`` as a float >= 0, or ``ValueError`` naming ``name``."""
+    try:
+        number = finite_number(value, name)
+    except ValueError:
+        number = None
+    if number is None or number < 0:
+        raise ValueError(f"{name} must be a finite number >= 0 (pixels), got {value!r}")
+    return number
+
+
+def check_polygon_options(simplify_tolerance, min_hole_area, on_multiple, caller: str = "mask_to_polygon"):
+    """(simplify_tolerance, min_hole_area) as floats (min_hole_area None stays None), after
+    checking ``on_multiple``; ``ValueError`` naming ``caller`` otherwise."""
+    if not isinstance(on_multiple, str) or on_multiple not in ON_MULTIPLE:
+        raise ValueError(f"{caller}: on_multiple must be 'warn', 'error' or 'ignore', got {on_multiple!r}")
+    tolerance = _pixels(simplify_tolerance, f"{caller}: simplify_tolerance")
+    return tolerance, None if min_hole_area is None else _pixels(min_hole_area, f"{caller}: min_hole_area")
 
 
 def mask_to_polygon(
@@ -161,9 +230,11 @@ def mask_to_polygon(
     from scipy import ndimage
     from skimage import measure
 
-    if on_multiple not in ("warn", "error", "ignore"):
-        raise ValueError(f"on_multiple must be 'warn', 'error' or 'ignore', got {on_multiple!r}")
-    mask = np.asarray(mask, dtype=bool)
+    simplify_tolerance, min_hole_area = check_polygon_options(simplify_tolerance, min_hole_area, on_multiple)
+    mask = np.asarray(mask)
+    if mask.ndim != 2 or mask.dtype.kind not in "biuf":
+        raise ValueError(f"mask_to_polygon: mask must be an (H, W) bool array, got {mask.dtype} of shape {mask.shape}")
+    mask = mask.astype(bool)
     labels, n = ndimage.label(mask)  # 4-connectivity: diagonal touches are separate parts
     if n == 0:
         raise ValueError("empty mask: no foreground pixels")
@@ -177,7 +248,7 @@ def mask_to_polygon(
         if on_multiple == "error":
             raise ValueError(msg.replace("; keeping the largest", ""))
         if on_multiple == "warn":
-            warnings.warn(msg, stacklevel=3)
+            warnings.warn(msg, stacklevel=2)
     component = labels == keep
     area = int(component.sum())
     if area < MIN_PIXELS:
@@ -194,7 +265,7 @@ def mask_to_polygon(
     # (row, col) → (x, y), undo the padding.
     closed = [c[:, ::-1] - 1.0 for c in contours if len(c) > 3]
     closed.sort(key=lambda r: -abs(signed_area(r[:-1])))
-    tol = float(simplify_tolerance)
+    tol = simplify_tolerance
     while True:
         simplified = [measure.approximate_polygon(c, tol)[:-1] if tol > 0 else c[:-1] for c in closed]
         simplified = [s if len(s) >= 3 else c[:-1] for s, c in zip(simplified, closed)]

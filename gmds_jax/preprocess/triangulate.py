@@ -22,10 +22,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
+from .._checks import positive_int
 from ..geometry.mesh import face_edges, signed_double_areas
 from .polygon import points_in_polygon, polygon_area, ring_edges, segments_distance
 
-__all__ = ["triangulate_polygon", "triangle_angles", "MIN_VERTICES", "MAX_VERTICES"]
+__all__ = ["triangulate_polygon", "triangle_angles", "check_n_vertices", "MIN_VERTICES", "MAX_VERTICES"]
 
 MIN_VERTICES = 30
 MAX_VERTICES = 50_000
@@ -183,14 +184,24 @@ def _vertex_estimate(area: float, perimeter: float, h: float) -> float:
     return 2.0 * max(area - _CLEARANCE * h * perimeter, 0.0) / (np.sqrt(3.0) * h * h) + perimeter / h
 
 
+def check_n_vertices(n_vertices, caller: str = "triangulate_polygon") -> int:
+    """``n_vertices`` as an int in [MIN_VERTICES, MAX_VERTICES], or ``ValueError`` naming ``caller``."""
+    n = positive_int(n_vertices, f"{caller}: n_vertices", minimum=MIN_VERTICES)
+    if n > MAX_VERTICES:
+        raise ValueError(
+            f"{caller}: n_vertices must be at most {MAX_VERTICES:,} (the geodesic matrix has n_vertices² entries, "
+            f"10 GB in float32 at {MAX_VERTICES:,}), got {n:,}"
+        )
+    return n
+
+
 def triangulate_polygon(rings: list[np.ndarray], n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate a validated polygon with about ``n_vertices`` vertices (±10 %).
 
     Returns vertices (V, 2) float64 and counter-clockwise faces (F, 3) int64.  Every polygon
     corner is a vertex and every boundary segment an edge of the mesh.
     """
-    if not (MIN_VERTICES <= n_vertices <= MAX_VERTICES):
-        raise ValueError(f"n_vertices must be in [{MIN_VERTICES}, {MAX_VERTICES}], got {n_vertices}")
+    n_vertices = check_n_vertices(n_vertices)
     area = polygon_area(rings)
     perimeter = float(sum(np.linalg.norm(r - np.roll(r, -1, axis=0), axis=1).sum() for r in rings))
     n_corners = sum(len(r) for r in rings)
