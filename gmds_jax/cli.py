@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -149,7 +150,7 @@ def _cmd_compare(args) -> int:
         if shape.n_vertices < n_cf:
             raise ValueError(
                 f"{path}: the canonical-forms distance uses {n_cf} samples but the mesh has {shape.n_vertices} vertices; "
-                f"use --n-vertices {int(n_cf * 1.15)} or more"
+                f"use --n-vertices {math.ceil(n_cf / 0.9)} or more"  # meshes have n_vertices ± 10 %
             )
     A, B = _scaled(a, args), _scaled(b, args)
     result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
