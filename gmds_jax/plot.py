@@ -61,12 +61,47 @@ def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | No
     return ax
 
 
-def _cell_colors(n: int):
-    """n distinct colours, neighbours in sample order far apart in hue."""
-    plt = _pyplot()
-    cmap = plt.get_cmap("hsv")
-    order = np.random.default_rng(0).permutation(n)
-    return cmap((order + 0.5) / n)[:, :3]
+def _intrinsic_colors(sample_geodesics) -> np.ndarray:
+    """(N, 3) RGB colours of N samples that vary smoothly over the shape: hue along the first
+    axis of a 2-D classical MDS of the samples' geodesic distances (N, N), brightness along the
+    second.  Neighbouring cells get similar colours and distant parts (the two ends of a body,
+    a left and a right limb) different ones, so a reader can follow where each part went."""
+    from matplotlib.colors import hsv_to_rgb
+
+    D = np.asarray(sample_geodesics, np.float64)
+    n = len(D)
+    J = np.eye(n) - 1.0 / n
+    w, U = np.linalg.eigh(-0.5 * J @ (D * D) @ J)
+    X = U[:, -2:][:, ::-1] * np.sqrt(np.maximum(w[-2:][::-1], 0.0))  # (N, 2), first axis the longest
+    unit = (X - X.min(0)) / np.where(np.ptp(X, 0) > 0, np.ptp(X, 0), 1.0)
+    hsv = np.stack([0.8 * unit[:, 0], np.full(n, 0.85), 0.5 + 0.5 * unit[:, 1]], 1)
+    return hsv_to_rgb(hsv)
+
+
+def _matching_lines(axes, points_a, points_b, colors, chosen) -> None:
+    """Numbered markers at a few samples (``chosen`` indices) on ``axes[0]`` and at their
+    images on ``axes[1]``, joined by lines across the two axes."""
+    from matplotlib.patches import ConnectionPatch
+
+    points_a, points_b = np.asarray(points_a), np.asarray(points_b)
+    for number, i in enumerate(chosen, 1):
+        for ax, (x, y) in ((axes[0], points_a[i]), (axes[1], points_b[i])):
+            ax.scatter([x], [y], s=140, color=colors[i], edgecolors="k", linewidths=1.5, zorder=5)
+            ax.annotate(str(number), (x, y), ha="center", va="center", fontsize=7, fontweight="bold", zorder=6)
+        line = ConnectionPatch(points_a[i], points_b[i], "data", "data", axesA=axes[0], axesB=axes[1], color="k", lw=0.8, alpha=0.45)
+        axes[0].figure.add_artist(line)
+
+
+def _first_samples(n_samples: int, n_highlight: int, among=None) -> list[int]:
+    """The first ``n_highlight`` of ``n_samples`` samples in farthest-point order (a shape's
+    extremities come first), among the True entries of ``among`` (N,) if given."""
+    chosen = np.arange(n_samples) if among is None else np.flatnonzero(np.asarray(among))
+    return chosen[:n_highlight].tolist()
+
+
+def _sample_geodesics(shape, samples) -> np.ndarray:
+    s = np.asarray(samples)
+    return np.asarray(shape.geodesics)[np.ix_(s, s)]
 
 
 def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None, grey_vertices=None):
@@ -103,19 +138,23 @@ def _image_cells(b, result, among=None):
     return np.asarray(jnp.argmin(d, axis=1))
 
 
-def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", "shape b: images f(samples)")):
+def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", "shape b: images f(samples)"), n_highlight: int = 6):
     """Full correspondence as in the paper's Fig. 13: the Voronoi cells of a's samples and the
-    cells of their images on b, in matching colours.  ``a``, ``b`` are ``Shape``s; ``result``
-    a ``GHResult`` of ``gromov_hausdorff(a, b)``.  Returns the two axes."""
+    cells of their images on b in the same colours, which vary smoothly over a (hue along a's
+    length, brightness across it: ``_intrinsic_colors``), so legs going to legs reads at a
+    glance; ``n_highlight`` extremal samples are numbered on both shapes and joined by lines.
+    ``a``, ``b`` are ``Shape``s; ``result`` a ``GHResult`` of ``gromov_hausdorff(a, b)``.
+    Returns the two axes."""
     from .geometry.sampling import voronoi_cells
 
     plt = _pyplot()
     if axes is None:
         _, axes = plt.subplots(1, 2, figsize=(11, 5.5))
-    colors = _cell_colors(result.samples_a.shape[0])
+    colors = _intrinsic_colors(_sample_geodesics(a, result.samples_a))
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
     _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
     _draw_cells(axes[1], b.vertices, b.faces, _image_cells(b, result), colors, result.f_points, titles[1])
+    _matching_lines(axes, result.points_a, result.f_points, colors, _first_samples(len(colors), n_highlight))
     return axes
 
 
@@ -141,7 +180,7 @@ def plot_frontier(results, labels=None, *, ax=None, title="Pareto frontiers ε(�
     return ax
 
 
-def plot_partial(a, b, result, *, fig=None):
+def plot_partial(a, b, result, *, fig=None, n_highlight: int = 5):
     """Partial similarity at a glance: the frontier (Fig. 12) and the crisp parts with the
     partial correspondence on both shapes (Fig. 14): a's part cells and the cells of their
     images f on b in matching colours, b's samples outside its part in grey.  ``a``, ``b``
@@ -154,7 +193,7 @@ def plot_partial(a, b, result, *, fig=None):
     axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.1, 1, 1]})
     plot_frontier(result, ax=axes[0])
     n = result.samples_a.shape[0]
-    colors = _cell_colors(n)
+    colors = _intrinsic_colors(_sample_geodesics(a, result.samples_a))
     part_a, part_b = np.asarray(result.part_a), np.asarray(result.part_b)
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
     # On b: each vertex takes the colour of the nearest image f(s_i) of a part sample of a,
@@ -166,6 +205,7 @@ def plot_partial(a, b, result, *, fig=None):
     _draw_cells(axes[1], a.vertices, a.faces, cells_a, colors, result.points_a, f"a: crisp part (m ≥ {result.delta:g}), {part_a.sum()}/{n} samples", part_a)
     title_b = f"b: part ({part_b.sum()}/{part_b.size}) and images f, λ = {lam:.2f}"
     _draw_cells(axes[2], b.vertices, b.faces, cells_b, colors, result.f_points, title_b, part_a, grey_vertices=b_outside)
+    _matching_lines(axes[1:], result.points_a, result.f_points, colors, _first_samples(n, n_highlight, part_a))
     return fig
 
 
