@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
 import time
 
@@ -271,6 +272,12 @@ def _save_matrix(D, names, out):
     return _names_path(out)
 
 
+def _chunks_folder(out: str) -> str:
+    """Where ``matrix`` keeps the finished chunks of pairs of ``out`` until it is written."""
+    folder, name = os.path.split(os.path.abspath(out))
+    return os.path.join(folder, f".{name}.chunks")
+
+
 def _loaded(paths, args):
     """The shapes of ``paths``, one at a time, under a progress bar that is closed (its line
     ended) before any error is printed; errors name the file."""
@@ -300,13 +307,15 @@ def _cmd_matrix(args) -> int:
     if len(paths) < 2:
         raise ValueError(f"need at least two images in {args.folder!r}, found {len(paths)}")
     t0 = time.perf_counter()
+    chunks = _chunks_folder(args.out)
     # A generator: each shape is prepared as it is loaded, and its full-size copy dropped.
     D = gj.pairwise_distances(
         _loaded(paths, args), kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size,
-        threads=args.threads, loss=args.loss,
+        threads=args.threads, loss=args.loss, checkpoint=None if args.no_resume else chunks,
     )  # fmt: skip
     names = [os.path.basename(p) for p in paths]
     names_path = _save_matrix(D, names, args.out)
+    shutil.rmtree(chunks, ignore_errors=True)  # the matrix is written: its chunks are no longer needed
     print(f"wrote {args.out} ({len(names)}×{len(names)}, {args.kind}) and {names_path} in {time.perf_counter() - t0:.1f} s")
     if args.plot:
         from gmds_jax.plot import _pyplot, plot_shape_space, save_figure
@@ -461,6 +470,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
     p.add_argument("--batch-size", type=_integer(1), default=16, help="pairs per vmapped chunk (default 16)")
+    p.add_argument(
+        "--no-resume", action="store_true",
+        help="solve every pair (by default finished chunks are kept in .D.npy.chunks/ beside --out until the matrix is written, "
+        "and a rerun of an interrupted command continues from them)",
+    )  # fmt: skip
     p.add_argument("--threads", type=_integer(1), default=None, help="chunks solved at once (default: 2 on a multi-core CPU, else 1)")
     _add_mesh_options(p)
     _add_gh_options(p)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._checkpoint import ChunkStore
 from ._jit import jit
 from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
 from .geometry.mesh import Shape
@@ -117,6 +118,7 @@ def pairwise_distances(
     threads: int | None = None,
     progress: bool = True,
     loss: str = "linf",
+    checkpoint: str | os.PathLike | None = None,
     **options,
 ) -> np.ndarray:
     """(K, K) symmetric matrix of distances between ``shapes`` (zero diagonal).
@@ -134,6 +136,10 @@ def pairwise_distances(
         chunks at a time use a second core (about 1.3× the pairs per second on 2 cores);
         memory grows with it.
       progress: show a tqdm progress bar.
+      checkpoint: a folder where each chunk of pairs is stored as it finishes; a rerun with the
+        same shapes and options reads the stored chunks back instead of solving them (the
+        matrix equals an uninterrupted run's exactly).  The caller removes it when done
+        (``gmds-jax matrix`` does, after writing the matrix).
       loss, **options: as in ``gromov_hausdorff``; for "partial" also ``lambdas``,
         ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
@@ -171,16 +177,36 @@ def pairwise_distances(
     first = np.where([keys[i] <= keys[j] for i, j in zip(i_up, j_up)], i_up, j_up)
     second = np.where(first == i_up, j_up, i_up)
     D = np.zeros((K, K))
+    store = None
+    if checkpoint is not None:
+        lam = None if lambdas is None else np.asarray(lambdas).tolist()
+        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, opts, popts, lam, keys)
     bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
+
+    def finished(index, rows, cols, values):
+        D[rows, cols] = values
+        if store is not None:
+            store.save(index, rows, cols, values)
+        bar.update(len(rows))
+
+    def resumed(index, rows, cols) -> bool:
+        """Whether chunk ``index`` was read back from the checkpoint (and filled in)."""
+        values = None if store is None else store.load(index, rows, cols)
+        if values is not None:
+            D[rows, cols] = values
+            bar.update(len(rows))
+        return values is not None
+
     try:  # the bar is closed (its line ended) before an error propagates
         if kind == "cf":
             forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
-            for k, n, a, b in _chunks(first, second, max(batch_size, 64)):
-                D[first[k : k + n], second[k : k + n]] = np.asarray(_cf_chunk(forms, a, b))[:n]
-                bar.update(n)
+            for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64))):
+                rows, cols = first[k : k + n], second[k : k + n]
+                if not resumed(index, rows, cols):
+                    finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n])
         else:
             stacks, group, position = _group_stacks(prepared, release=True)  # frees the prepared copies
-            jobs = []  # (rows, columns, stack a, stack b, indices a, indices b) per chunk
+            jobs = []  # (compiled shape, rows, columns, stack a, stack b, indices a, indices b) per chunk
             for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
                 sel = (group[first] == ga) & (group[second] == gb)
                 src_a, src_b = first[sel], second[sel]
@@ -188,22 +214,23 @@ def pairwise_distances(
                 for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
                     jobs.append(((ga, gb, len(a)), src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
 
-            def solve(job):
-                _, rows, cols, stack_a, stack_b, a, b = job
-                D[rows, cols] = np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
-                return len(rows)
+            def solve(index):
+                _, rows, cols, stack_a, stack_b, a, b = jobs[index]
+                return index, rows, cols, np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
 
             compiled = set()
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 futures = []
-                for job in jobs:
+                for index, job in enumerate(jobs):
+                    if resumed(index, job[1], job[2]):
+                        continue
                     if job[0] in compiled:
-                        futures.append(pool.submit(solve, job))
+                        futures.append(pool.submit(solve, index))
                     else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
-                        bar.update(solve(job))
+                        finished(*solve(index))
                         compiled.add(job[0])
-                for future in as_completed(futures):
-                    bar.update(future.result())
+                for future in as_completed(futures):  # results are written (and stored) here, in one thread
+                    finished(*future.result())
     finally:
         bar.close()
     D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
