@@ -149,7 +149,7 @@ def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
         if x.n_samples != n_samples:
             raise ValueError(f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}")
         D = np.asarray(x.geodesics)  # ``sampled`` checks Shapes
-        check_distance_matrix(D, D.shape[0] if D.ndim == 2 else -1, "a prepared shape's geodesic matrix")
+        check_distance_matrix(D, x.vertices.shape[0], "a prepared shape's geodesic matrix")
         return x
     if not isinstance(x, Shape):
         raise TypeError(f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}")
