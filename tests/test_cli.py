@@ -99,6 +99,7 @@ def test_partial_command_writes_frontier_figure(image_folder, tmp_path, capsys):
     assert "lambdas" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
     out = tmp_path / "D.npy"
     space = tmp_path / "space.png"

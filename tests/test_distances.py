@@ -133,6 +133,7 @@ def test_canonical_forms_distance(quads, antlers):
     assert np.array_equal(D, D.T) and D[0, 1] < D[0, 2]
 
 
+@pytest.mark.slow
 def test_gradient_of_the_smooth_distance_matches_finite_differences():
     with jax.enable_x64(True):
         art = datasets.articulated_shape("tongs", seed=4, size=80)

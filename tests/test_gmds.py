@@ -205,6 +205,7 @@ def test_initialisation_options_are_validated():
         gmds_options(hypothesis_levels=0)
 
 
+@pytest.mark.slow
 def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_levels(pair):
     """With one initial map, refining levels 6 and 12 vmapped or the 12 alone afterwards is the
     same computation."""
@@ -221,6 +222,7 @@ def test_levels():
     assert gh.levels_for(6, 6) == (6,)
 
 
+@pytest.mark.slow
 def test_padding_does_not_change_the_solution(pair):
     _, _, (A, B) = pair
     opts = gj.GMDSOptions(rounds=3)
@@ -235,6 +237,7 @@ def test_padding_does_not_change_the_solution(pair):
     np.testing.assert_allclose(points_xy(Bp, padded.f), points_xy(B, base.f), atol=1e-4)
 
 
+@pytest.mark.slow
 def test_vmap_over_pairs_equals_one_by_one(pair):
     _, _, (A, B) = pair
     opts = gj.GMDSOptions(rounds=2)
@@ -257,6 +260,7 @@ def test_mesh_points_helpers(pair):
     assert isinstance(pts, MeshPoints)
 
 
+@pytest.mark.slow
 def test_stacked_geodesics_read_in_place_equal_the_copies(pair):
     """``select`` reads a shape's geodesics from a stack without copying; every indexing form
     the solvers use gives the dense matrix's entries, a solve on views equals the solve on the

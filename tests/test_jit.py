@@ -4,6 +4,7 @@ knows the option) no YNNPACK library fusions in the compiled code."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from gmds_jax._jit import compiler_options, jit
 
@@ -54,6 +55,7 @@ def test_compiled_programs_in_memory_stay_bounded(monkeypatch):
         assert _jit.programs_in_memory() <= 3
 
 
+@pytest.mark.slow
 def test_persistent_compilation_cache_is_configured_and_written(tmp_path, monkeypatch):
     """A process importing gmds_jax stores compiled programs in the folder named by
     GMDS_JAX_COMPILATION_CACHE, even when something compiled before the import; ``off``
@@ -84,6 +86,7 @@ def test_persistent_compilation_cache_is_configured_and_written(tmp_path, monkey
     assert run(GMDS_JAX_COMPILATION_CACHE=str(folder), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(mine)
 
 
+@pytest.mark.slow
 def test_traced_programs_are_kept_between_processes_and_rebuilt_when_damaged(tmp_path, monkeypatch):
     """An ``exported`` entry point traces once per machine: a second process loads the program
     from the cache (its Python body never runs) and gives the same result; a truncated file is

@@ -120,6 +120,7 @@ def test_delta_changes_the_crisp_parts_only(shapes, bar_result):
     assert len(r.partial_correspondence()[2]) == int(r.part_b.sum())
 
 
+@pytest.mark.slow
 def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shapes):
     """Intransitivity (Fig. 5): a snake and a star joined into one silhouette (the 'centaur')
     is partially similar to each (smaller Salukwadze distance than between them), and fully
