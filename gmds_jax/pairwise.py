@@ -18,6 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ._checkpoint import ChunkStore
+from ._checks import positive_int
 from ._jit import jit
 from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
 from .geometry.mesh import Shape
@@ -145,12 +146,10 @@ def pairwise_distances(
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    batch_size = positive_int(batch_size, "batch_size")
     if threads is None:
         threads = 2 if jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    threads = positive_int(threads, "threads")
     lambdas, popts = None, None
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))

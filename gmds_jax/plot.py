@@ -66,13 +66,13 @@ def _intrinsic_colors(sample_geodesics) -> np.ndarray:
     axis of a 2-D classical MDS of the samples' geodesic distances (N, N), brightness along the
     second.  Neighbouring cells get similar colours and distant parts (the two ends of a body,
     a left and a right limb) different ones, so a reader can follow where each part went."""
+    import jax.numpy as jnp
     from matplotlib.colors import hsv_to_rgb
 
-    D = np.asarray(sample_geodesics, np.float64)
-    n = len(D)
-    J = np.eye(n) - 1.0 / n
-    w, U = np.linalg.eigh(-0.5 * J @ (D * D) @ J)
-    X = U[:, -2:][:, ::-1] * np.sqrt(np.maximum(w[-2:][::-1], 0.0))  # (N, 2), first axis the longest
+    from .solvers.mds import classical_mds
+
+    X = np.asarray(classical_mds(jnp.asarray(sample_geodesics), 2), np.float64)  # (N, 2), first axis the longest
+    n = len(X)
     unit = (X - X.min(0)) / np.where(np.ptp(X, 0) > 0, np.ptp(X, 0), 1.0)
     hsv = np.stack([0.8 * unit[:, 0], np.full(n, 0.85), 0.5 + 0.5 * unit[:, 1]], 1)
     return hsv_to_rgb(hsv)

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import gmds_jax as gj
@@ -291,6 +291,9 @@ def test_stacked_geodesics_read_in_place_equal_the_copies(pair):
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 100_000))
+@example(2182)  # the minimum in the first grid cell, Newton slow to reach it
+@example(2133)  # φ'(0) > 0 but a narrow dip below 0 inside the first grid cell
+@example(1866)  # φ concave at 0: plain Newton from t = 0 never moves
 def test_line_search_finds_the_quartic_minimum_on_the_unit_interval(seed):
     """The joint step's t minimises φ(t) = c1 t + … + c4 t⁴ over [0, 1] (up to the full-step
     preference, which keeps ≥ 3/4 of the best decrease) and never increases the stress."""
