@@ -12,6 +12,7 @@ from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, g
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, sampled
+from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
 
@@ -38,6 +39,7 @@ __all__ = [
     "GMDSOptions",
     "GHResult",
     "gromov_hausdorff",
+    "gh_lower_bound",
     "canonical_forms_distance",
     "canonical_form",
     "smooth_distance",

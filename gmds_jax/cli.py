@@ -328,6 +328,61 @@ def _cmd_matrix(args) -> int:
     return 0
 
 
+def _matrix_labels(matrix_path: str, rule: str | None):
+    """The row names of a matrix file (its ``.names.txt``) and their labels by ``rule``:
+    None or "prefix" (``metrics.labels_from_names``), "prefix:SEP", or a CSV file."""
+    from gmds_jax.metrics import labels_from_names, read_labels
+
+    names_path = _names_path(matrix_path)
+    if not os.path.isfile(names_path):
+        raise ValueError(f"{matrix_path}: no row names beside it ({names_path}); gmds-jax matrix writes them")
+    with open(names_path) as fh:
+        names = [line.strip() for line in fh if line.strip()]
+    if rule is None or rule == "prefix":
+        return names, labels_from_names(names)
+    if rule.startswith("prefix:"):
+        separator = rule[len("prefix:") :]
+        if not separator:
+            raise ValueError("--labels prefix:SEP needs a separator, e.g. prefix:_")
+        return names, labels_from_names(names, separator)
+    if not os.path.isfile(rule):
+        raise ValueError(f"--labels {rule!r}: neither 'prefix', 'prefix:SEP' nor an existing CSV file")
+    return names, read_labels(rule, names)
+
+
+def _cmd_evaluate(args) -> int:
+    import numpy as np
+
+    from gmds_jax.metrics import evaluate, nearest_neighbor_confusion
+
+    figure = _figure_path(args.plot)
+    try:
+        D = np.load(args.matrix, allow_pickle=False)
+    except (ValueError, EOFError) as err:
+        raise ValueError(f"{args.matrix}: not a readable .npy matrix ({err})") from None
+    names, labels = _matrix_labels(args.matrix, args.labels)
+    if D.ndim != 2 or D.shape != (len(names), len(names)):
+        raise ValueError(f"{args.matrix}: a {D.shape} matrix for {len(names)} row names in {_names_path(args.matrix)}")
+    if not np.issubdtype(D.dtype, np.number) or not np.all(np.isfinite(D)):
+        raise ValueError(f"{args.matrix}: the matrix has non-finite or non-numeric entries")
+    scores = evaluate(D, labels, ranks=args.ranks)
+    if args.json:
+        print(json.dumps(scores))
+    else:
+        print(f"{scores['n']} shapes, {scores['classes']} classes (labels: {args.labels or 'prefix'})")
+        print(f"nearest neighbour  {scores['nn']:.3f}")
+        print(f"bull's eye         {scores['bulls_eye']:.3f}")
+        print(f"mean average prec. {scores['mean_average_precision']:.3f}")
+        print(f"top-k (r = 1..{len(scores['top_k'])}) {' '.join(str(c) for c in scores['top_k'])} of {scores['n']}")
+    if figure:
+        from gmds_jax.plot import plot_retrieval, save_figure
+
+        classes, confusion = nearest_neighbor_confusion(D, labels)
+        save_figure(plot_retrieval(scores, classes, confusion), figure)
+        print(f"wrote {figure}", file=sys.stderr)
+    return 0
+
+
 def _cmd_demo(args) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -479,6 +534,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mesh_options(p)
     _add_gh_options(p)
     p.set_defaults(func=_cmd_matrix)
+
+    p = sub.add_parser("evaluate", help="retrieval scores of a distance matrix (nearest neighbour, top-k, bull's eye, precision-recall)")
+    p.add_argument("matrix", metavar="D.npy", help="matrix from gmds-jax matrix (its row names D.names.txt beside it)")
+    p.add_argument(
+        "--labels", default=None, metavar="prefix|prefix:SEP|FILE.csv",
+        help="class of each row: prefix (default: the file name before its last '-' or '_', else before its trailing digits), "
+        "prefix:SEP (before the last SEP), or a CSV file of name,label rows",
+    )  # fmt: skip
+    p.add_argument("--ranks", type=_integer(1), default=10, help="ranks of the top-k table (default 10)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (keys nn, top_k, bulls_eye, n, ...)")
+    p.add_argument("--plot", metavar="PR.png", help="write the precision-recall curve and the nearest-neighbour confusion")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="run on the built-in articulated shapes and write a small report with figures")
     p.add_argument("--out", default="demo-out", help="output folder (default ./demo-out)")

@@ -23,7 +23,8 @@ from .geometry.mesh import Shape
 from .losses import check_loss
 from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
 from .solvers.embedding import MeshPoints, points_xy
-from .solvers.gh import GHSolution, GMDSOptions, distortions, solve_gh
+from .solvers.bounds import gh_lower_bound
+from .solvers.gh import GHSolution, GMDSOptions, correspondence_tables, distortions, solve_gh
 from .solvers.init import init_method
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
@@ -77,6 +78,11 @@ class GHResult(_PairMaps):
       distance: ½·max{dis f, dis g, dis(f, g)} (eq. 38), evaluated exactly on the final maps.
       dis_f, dis_g, dis_fg: the three distortions.
       stress: Σ μ_i μ_j r² over the three families of terms (eq. 40 with unit weights).
+      lower_bound: a certified lower bound on d_GH between the two finite spaces the distance
+        compares (a's samples with g's images, b's samples with f's images; the same
+        interpolated geodesics): d_GH of these spaces lies in [lower_bound, distance]
+        (``gmds_jax.solvers.bounds``: Mémoli's distance-set bound, which contains the diameter
+        and eccentricity bounds).  A gap near 0 certifies the maps as near optimal.
       points_a: (N, 2) xy of the samples on a; f_points: (N, 2) their images on b.
       points_b: (M, 2) samples on b; g_points: (M, 2) their images on a.
       samples_a, samples_b: vertex indices of the samples.
@@ -88,6 +94,7 @@ class GHResult(_PairMaps):
     dis_g: Float[Array, ""]
     dis_fg: Float[Array, ""]
     stress: Float[Array, ""]
+    lower_bound: Float[Array, ""]
 
 
 _MIRRORED_PAIRS = (
@@ -182,7 +189,11 @@ def fingerprint(x: Sampled) -> str:
 @jit(static_argnames=("opts",), exported=True)
 def _solve_fields(A: Sampled, B: Sampled, opts: GMDSOptions) -> dict:
     sol: GHSolution = solve_gh(A, B, opts)
-    return dict(distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress, **_pair_maps(A, B, sol.f, sol.g))
+    lower_bound = gh_lower_bound(*correspondence_tables(A, B, sol.f, sol.g))
+    return dict(
+        distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress, lower_bound=lower_bound,
+        **_pair_maps(A, B, sol.f, sol.g),
+    )  # fmt: skip
 
 
 def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:

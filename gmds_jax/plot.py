@@ -9,7 +9,7 @@ import numpy as np
 
 from ._files import atomic_path
 
-__all__ = ["plot_shape", "plot_correspondence", "plot_partial", "plot_frontier", "plot_shape_space", "save_figure"]
+__all__ = ["plot_shape", "plot_correspondence", "plot_partial", "plot_frontier", "plot_shape_space", "plot_retrieval", "save_figure"]
 
 
 def _pyplot():
@@ -243,6 +243,41 @@ def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space 
     ax.set_aspect("equal")
     ax.set_title(title)
     return ax
+
+
+def plot_retrieval(scores: dict, classes=None, confusion=None):
+    """Figure of ``metrics.evaluate``'s scores: the interpolated precision-recall curve and,
+    given ``classes`` (C,) and ``confusion`` (C, C) from ``metrics.nearest_neighbor_confusion``,
+    the labels of each class's nearest neighbours (row-normalised).  Returns the figure."""
+    plt = _pyplot()
+    with_confusion = confusion is not None
+    fig, axes = plt.subplots(1, 2 if with_confusion else 1, figsize=(11.5 if with_confusion else 5.5, 5), squeeze=False)
+    ax = axes[0, 0]
+    pr = scores["precision_recall"]
+    ax.plot(pr["recall"], pr["precision"], "o-", color="C0")
+    ax.set(xlim=(0, 1), ylim=(0, 1.02), xlabel="recall", ylabel="precision (interpolated)")
+    ax.grid(alpha=0.3)
+    ax.set_title(
+        f"{scores['n']} shapes, {scores['classes']} classes: NN {scores['nn']:.3f}, "
+        f"bull's eye {scores['bulls_eye']:.3f}, mAP {scores['mean_average_precision']:.3f}",
+        fontsize=9,
+    )
+    if with_confusion:
+        confusion = np.asarray(confusion, float)
+        ax = axes[0, 1]
+        share = confusion / np.maximum(confusion.sum(1, keepdims=True), 1)
+        ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        ticks = np.arange(len(classes))
+        fontsize = 8 if len(classes) <= 20 else 5
+        ax.set_xticks(ticks, [str(c) for c in classes], rotation=90, fontsize=fontsize)
+        ax.set_yticks(ticks, [str(c) for c in classes], fontsize=fontsize)
+        ax.set(xlabel="class of the nearest other shape", ylabel="query class")
+        if len(classes) <= 20:
+            for i, j in zip(*np.nonzero(confusion)):
+                ax.text(j, i, int(confusion[i, j]), ha="center", va="center", fontsize=7, color="white" if share[i, j] > 0.5 else "black")
+        ax.set_title("nearest-neighbour confusion", fontsize=9)
+    fig.tight_layout()
+    return fig
 
 
 def figure_suffixes() -> tuple[str, ...]:

@@ -22,7 +22,7 @@ from ..problems import Sampled
 from .embedding import Field, MeshPoints, at_points, field, place_at_vertices, sweep, with_field
 from .init import best_discrete_maps, descriptors
 
-__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
+__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "correspondence_tables", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,6 +144,22 @@ def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str 
     r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
     stress = _stress(r_f, r_g, r_m, A.measure, B.measure, loss, p, eps)
     return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
+
+
+def correspondence_tables(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
+    """(T_A, T_B), both (n + m, n + m): the distances of the two finite spaces the maps put in
+    correspondence, X' = (A's samples, g's images) on A and Y' = (f's images, B's samples) on B,
+    paired index by index ((s_i, f(s_i)) and (g(q_k), q_k)).  The same interpolated distances
+    as the residuals of eq. 38 (zero diagonals): ½ max |T_B − T_A| is the distance."""
+    f, g = with_field(B, f), with_field(A, g)
+
+    def off_diagonal(x):
+        return x * (1 - jnp.eye(x.shape[0], dtype=x.dtype))
+
+    d_a_g, d_b_f = g.values[A.samples], f.values[B.samples]  # (n, m), (m, n)
+    T_A = jnp.block([[off_diagonal(A.sample_geodesics()), d_a_g], [d_a_g.T, off_diagonal(at_points(g.values, A, g.points))]])
+    T_B = jnp.block([[off_diagonal(at_points(f.values, B, f.points)), d_b_f.T], [d_b_f, off_diagonal(B.sample_geodesics())]])
+    return T_A, T_B
 
 
 class Parts(eqx.Module):

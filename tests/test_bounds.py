@@ -1,0 +1,126 @@
+"""Certified lower bounds on d_GH: below the exact value on small spaces (brute force over
+all correspondences), tight where d_GH is known, and below every GMDS distance."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gmds_jax as gj
+from gmds_jax import datasets
+from gmds_jax.solvers.bounds import GRID, gh_lower_bound
+from gmds_jax.solvers.embedding import MeshPoints
+from gmds_jax.solvers.gh import correspondence_tables
+
+
+def exact_gh(DX, DY) -> float:
+    """d_GH = ½ min over correspondences of their distortion; every correspondence contains
+    the union of the graphs of some φ: X → Y and ψ: Y → X, so those unions suffice."""
+    n, m = len(DX), len(DY)
+    phis = np.array(list(itertools.product(range(m), repeat=n)), int).reshape(-1, n)  # (m^n, n)
+    psis = np.array(list(itertools.product(range(n), repeat=m)), int).reshape(-1, m)  # (n^m, m)
+    xs = np.concatenate([np.broadcast_to(np.arange(n), (len(psis), n)), psis], 1)  # (n^m, n + m)
+    best = np.inf
+    for phi in phis:
+        ys = np.r_[phi, np.arange(m)]
+        dis = np.abs(DX[xs[:, :, None], xs[:, None, :]] - DY[np.ix_(ys, ys)]).max(axis=(1, 2))
+        best = min(best, dis.min())
+    return 0.5 * best
+
+
+def exact_distance_set_bound(DX, DY) -> float:
+    """½ max{max_x min_y H, max_y min_x H} with H the exact Hausdorff distance of two rows."""
+    def hausdorff(a, b):
+        d = np.abs(a[:, None] - b[None, :])
+        return max(d.min(1).max(), d.min(0).max())
+
+    H = np.array([[hausdorff(a, b) for b in DY] for a in DX])
+    return 0.5 * max(H.min(1).max(), H.min(0).max())
+
+
+def random_metric(rng, n: int, kind: str) -> np.ndarray:
+    if kind == "plane":  # Euclidean distances of random points
+        x = rng.normal(size=(n, 2)) * rng.uniform(0.5, 3.0)
+        return np.linalg.norm(x[:, None] - x[None], axis=-1)
+    # shortest paths of a random weighted complete graph (a general finite metric)
+    W = rng.uniform(0.2, 2.0, size=(n, n))
+    W = np.minimum(W, W.T)
+    np.fill_diagonal(W, 0.0)
+    for k in range(n):
+        W = np.minimum(W, W[:, [k]] + W[[k], :])
+    return W
+
+
+def _bound(DX, DY) -> float:
+    with jax.enable_x64(True):
+        return float(gh_lower_bound(jnp.asarray(DX, jnp.float64), jnp.asarray(DY, jnp.float64)))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_bound_is_below_the_exact_distance_and_near_the_exact_distance_set_bound(seed):
+    rng = np.random.default_rng(seed)
+    kinds = ("plane", "graph")
+    DX = random_metric(rng, int(rng.integers(1, 5)), kinds[seed % 2])
+    DY = random_metric(rng, int(rng.integers(1, 5)), kinds[(seed // 2) % 2])
+    lb, gh = _bound(DX, DY), exact_gh(DX, DY)
+    assert lb <= gh + 1e-12
+    step = max(DX.max(), DY.max()) / (GRID - 1)
+    exact_lb = exact_distance_set_bound(DX, DY)
+    assert exact_lb - step <= lb <= exact_lb + 1e-12
+    assert lb >= 0.5 * abs(DX.max() - DY.max()) - 1e-12  # the diameter bound is contained
+
+
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_bound_is_exact_against_a_point_and_between_simplices(n):
+    # d_GH(X, point) = ½ diam X; two simplices with edges a and b: ½ |a − b| (n ≥ 2).
+    rng = np.random.default_rng(n)
+    X = random_metric(rng, n, "plane")
+    assert _bound(X, np.zeros((1, 1))) == pytest.approx(0.5 * X.max(), abs=1e-12)
+    if n >= 2:
+        simplex = 1.0 - np.eye(n)
+        assert _bound(1.5 * simplex, 4.0 * simplex[:2, :2]) == pytest.approx(1.25, abs=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_bound_is_zero_for_isometric_tables(dtype):
+    rng = np.random.default_rng(0)
+    D = random_metric(rng, 40, "plane")
+    perm = rng.permutation(40)
+    with jax.enable_x64(True):
+        lb = gh_lower_bound(jnp.asarray(D, dtype), jnp.asarray(D[np.ix_(perm, perm)], dtype))
+        assert lb.dtype == dtype and float(lb) == 0.0
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    shapes = [gj.load_shape(datasets.articulated_shape(c, seed=s).mask, n_vertices=300) for c, s in (("quadruped", 1), ("quadruped", 2), ("star", 3), ("tongs", 4))]
+    return [(a, b) for i, a in enumerate(shapes) for b in shapes[i:]]
+
+
+def test_every_gmds_result_lies_above_its_certified_bound(pairs):
+    gaps = []
+    for a, b in pairs:
+        r = gj.gromov_hausdorff(a, b, n_samples=20)
+        assert 0.0 <= float(r.lower_bound) <= float(r.distance)
+        assert float(r.lower_bound) == float(gj.gromov_hausdorff(b, a, n_samples=20).lower_bound)
+        if a is b:
+            assert float(r.lower_bound) == 0.0
+        else:
+            gaps.append(1 - float(r.lower_bound) / float(r.distance))
+    assert max(gaps) < 1.0  # the bound says something on every pair of different shapes
+
+
+def test_the_tables_are_those_of_the_reported_distance(pairs):
+    # ½ max |T_B − T_A| over the paired points is the distance: the bound certifies the
+    # spaces the distance is computed on.
+    a, b = pairs[1]
+    A, B = gj.sampled(a, 20), gj.sampled(b, 20)
+    r = gj.gromov_hausdorff(A, B, n_samples=20)
+    f, g = MeshPoints(r.f_triangles, r.f_barycentric), MeshPoints(r.g_triangles, r.g_barycentric)
+    T_A, T_B = correspondence_tables(A, B, f, g)
+    assert T_A.shape == T_B.shape == (40, 40)
+    np.testing.assert_allclose(0.5 * float(jnp.max(jnp.abs(T_B - T_A))), float(r.distance), rtol=1e-6)
+    np.testing.assert_array_equal(np.diag(np.asarray(T_A)), 0.0)
+    assert float(gh_lower_bound(T_A, T_B)) == pytest.approx(float(r.lower_bound), abs=1e-6)
