@@ -1,6 +1,8 @@
-"""Shape retrieval on a folder of silhouettes: GMDS Gromov-Hausdorff vs canonical forms vs POT GW.
+"""Shape retrieval on a folder of silhouettes: GMDS Gromov-Hausdorff (L∞ and L_p) vs canonical
+forms vs POT exact GW vs OTT-JAX entropic GW, with GH's certified lower bounds.
 
     python benchmarks/retrieval.py --data DIR [--classes N] [--per-class M] [--n-vertices 600] [--n-samples 50]
+        [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--no-pot] [--no-ott]
 
 Labels come from file names ``<prefix><class>_<index>.<ext>`` (Tari-1000 ``obj12_3.pgm.png.png``,
 Kimia-99 ``trainimage4_7.png``) or, failing that, from the image's subfolder.  The subset is the
@@ -9,9 +11,14 @@ first ``--classes`` classes (sorted numerically) and the first ``--per-class`` i
 (``pairwise_distances(kind="gh")``), canonical forms (``kind="cf"``), and POT's exact
 Gromov-Wasserstein (``ot.gromov.gromov_wasserstein``, square loss) between the unit-area
 ``--n-samples`` farthest-point sample geodesics with their Voronoi measures (GW value =
-``log["gw_dist"]``; upper triangle solved, mirrored).  Scores: nearest-neighbour accuracy and
-bull's eye (2 × class size).  Seconds are wall time of each matrix (GMDS/CF include compile;
-loading and geodesics are shared and reported separately).
+``log["gw_dist"]``; upper triangle solved, mirrored), and OTT-JAX's entropic GW on the same
+matrices (``primal_cost`` of the coupling, ε relative to the mean cost, one row per ``--ott-eps``).
+GH rows: the L∞ distance (with ``lower_bounds=True``: the median certified gap
+(d − lower bound)/d over pairs is printed) and, per ``--lp`` exponent, ``distance="lp"`` (the
+measure-weighted L_p mean distortion of L_p-optimal maps).  Scores (``gj.metrics.evaluate``):
+nearest-neighbour accuracy, bull's eye (2 × class size), mean average precision.  Seconds are
+wall time of each matrix (GMDS/CF/OTT include compile; loading and geodesics are shared and
+reported separately).
 """
 
 from __future__ import annotations
@@ -82,6 +89,39 @@ def gw_matrix(prepared):
     return np.maximum(D, D.T)
 
 
+def ott_matrix(prepared, epsilon: float, batch: int = 64):
+    import jax
+    import jax.numpy as jnp
+    from ott.geometry import geometry
+    from ott.problems.quadratic import quadratic_problem
+    from ott.solvers.linear import sinkhorn
+    from ott.solvers.quadratic import gromov_wasserstein
+
+    solver = gromov_wasserstein.GromovWasserstein(sinkhorn.Sinkhorn(), epsilon=epsilon, relative_epsilon="mean")
+    Cs = jnp.stack([jnp.asarray(x.sample_geodesics(), jnp.float32) for x in prepared])
+    ws = jnp.stack([jnp.asarray(x.measure / x.measure.sum(), jnp.float32) for x in prepared])
+
+    @jax.jit
+    def chunk(ia, ib):
+        def one(i, j):
+            problem = quadratic_problem.QuadraticProblem(geometry.Geometry(cost_matrix=Cs[i]), geometry.Geometry(cost_matrix=Cs[j]), a=ws[i], b=ws[j])
+            return solver(problem).primal_cost
+
+        return jax.vmap(one)(ia, ib)
+
+    K = len(prepared)
+    iu, ju = np.triu_indices(K, 1)
+    values = np.zeros(len(iu))
+    for k in range(0, len(iu), batch):
+        a, b = iu[k : k + batch], ju[k : k + batch]
+        pad = batch - len(a)
+        out = np.asarray(chunk(np.r_[a, np.full(pad, a[-1])], np.r_[b, np.full(pad, b[-1])]))
+        values[k : k + len(a)] = out[: len(a)]
+    D = np.zeros((K, K))
+    D[iu, ju] = values
+    return np.maximum(D, D.T)
+
+
 def timed(fn):
     t0 = time.perf_counter()
     out = fn()
@@ -96,6 +136,11 @@ def main():
     ap.add_argument("--n-vertices", type=int, default=600)
     ap.add_argument("--n-samples", type=int, default=50)
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lp", type=float, nargs="*", default=[2.0], help="exponents of the L_p GH rows (default 2)")
+    ap.add_argument("--ott-eps", type=float, nargs="*", default=[5e-3, 2e-2, 5e-2], help="relative ε of the OTT rows")
+    ap.add_argument("--no-pot", action="store_true")
+    ap.add_argument("--no-ott", action="store_true")
+    ap.add_argument("--save", metavar="DIR", help="also write each matrix (and the labels) there as .npy")
     args = ap.parse_args()
 
     items = list_images(args.data, args.classes, args.per_class)
@@ -114,24 +159,48 @@ def main():
           f"load + geodesics {t_load:.1f} s; n_vertices={args.n_vertices}, n_samples={args.n_samples}")
 
     rows = []
-    D_gh, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", n_samples=args.n_samples, batch_size=args.batch_size, progress=False))
-    rows.append(("GMDS GH (gmds_jax)", D_gh, t))
+    run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
+    (D_gh, L_gh), t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", lower_bounds=True, **run))
+    rows.append(("GMDS GH L∞ (gmds_jax)", D_gh, t))
+    for p in args.lp:
+        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **run))
+        rows.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", D, t))
     D_cf, t = timed(lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False))
     rows.append(("canonical forms (gmds_jax)", D_cf, t))
     prepared, t_prep = timed(lambda: prepare_shapes(shapes, args.n_samples, "area"))
-    D_gw, t = timed(lambda: gw_matrix(prepared))
-    rows.append(("POT exact GW (square loss)", D_gw, t + t_prep))
+    D_gw = None
+    if not args.no_pot:
+        D_gw, t = timed(lambda: gw_matrix(prepared))
+        rows.append(("POT exact GW (square loss)", D_gw, t + t_prep))
+    if not args.no_ott:
+        for eps in args.ott_eps:
+            D, t = timed(lambda: ott_matrix(prepared, eps))
+            rows.append((f"OTT-JAX entropic GW, ε = {eps:g} (relative)", D, t + t_prep))
 
     K = len(shapes)
+    if args.save:
+        os.makedirs(args.save, exist_ok=True)
+        np.save(os.path.join(args.save, "labels.npy"), labels)
+        np.save(os.path.join(args.save, "gh_lower_bounds.npy"), L_gh)
+        for name, D, _ in rows:
+            np.save(os.path.join(args.save, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy"), D)
     print()
-    print("| method | NN accuracy | bull's eye | seconds (incl. compile) | per pair |")
-    print("|---|---|---|---|---|")
+    print("| method | NN accuracy | bull's eye | mAP | seconds (incl. compile) | per pair |")
+    print("|---|---|---|---|---|---|")
     for name, D, t in rows:
-        nn = gj.metrics.nearest_neighbor_accuracy(D, labels)
-        be = gj.metrics.bullseye(D, labels)
-        print(f"| {name} | {nn:.3f} | {be:.3f} | {t:.1f} | {t / (K * (K - 1) / 2) * 1e3:.1f} ms |")
-    r = np.corrcoef(D_gh[np.triu_indices(K, 1)], D_gw[np.triu_indices(K, 1)])[0, 1]
-    print(f"\nPearson correlation of GH and GW over pairs: {r:.3f}")
+        score = gj.metrics.evaluate(D, labels)
+        print(f"| {name} | {score['nn']:.3f} | {score['bulls_eye']:.3f} | {score['mean_average_precision']:.3f} | {t:.1f} | {t / (K * (K - 1) / 2) * 1e3:.1f} ms |")
+    iu = np.triu_indices(K, 1)
+    assert np.all(L_gh[iu] <= D_gh[iu]), "a lower bound above its distance"
+    positive = D_gh[iu] > 0  # (identical files are at distance 0: no gap to state)
+    gap = (D_gh[iu] - L_gh[iu])[positive] / D_gh[iu][positive]
+    print(f"\nGH L∞ certified gap (d − lower bound)/d over {len(gap)} pairs (d > 0; {np.sum(~positive)} at d = 0): "
+          f"median {np.median(gap):.3f}, quartiles {np.quantile(gap, 0.25):.3f}-{np.quantile(gap, 0.75):.3f}, min {gap.min():.3f}")
+    same = (labels[iu[0]] == labels[iu[1]])[positive]
+    print(f"  same class: median {np.median(gap[same]):.3f}; different classes: median {np.median(gap[~same]):.3f}")
+    if D_gw is not None:
+        r = np.corrcoef(D_gh[iu], D_gw[iu])[0, 1]
+        print(f"Pearson correlation of GH and GW over pairs: {r:.3f}")
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ class ChunkStore:
         return os.path.join(self.folder, f"{self.key}-{index:07d}.npz")
 
     def load(self, index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
-        """The stored values (n,) of chunk ``index`` if present, whole and for these pairs."""
+        """The stored values (n, ...) of chunk ``index`` if present, whole and for these pairs."""
         path = self._path(index)
         if not os.path.exists(path):
             return None
@@ -48,7 +48,7 @@ class ChunkStore:
                 stored_rows, stored_cols, values = z["rows"], z["cols"], z["values"]
         except Exception:  # truncated or corrupt (atomic writes make this rare): recompute
             return None
-        if not (np.array_equal(stored_rows, rows) and np.array_equal(stored_cols, cols) and values.shape == rows.shape and np.all(np.isfinite(values))):
+        if not (np.array_equal(stored_rows, rows) and np.array_equal(stored_cols, cols) and values.shape[:1] == rows.shape and np.all(np.isfinite(values))):
             return None
         return values
 

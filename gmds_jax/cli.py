@@ -291,14 +291,23 @@ def _loaded(paths, args):
                 raise ValueError(f"{path}: {err}") from None
 
 
+def _lower_path(out: str) -> str:
+    """Where ``gmds-jax matrix --lower-bounds`` writes the lower bounds of the matrix ``out``."""
+    return (out[:-4] if out.endswith(".npy") else out) + ".lower.npy"
+
+
 def _cmd_matrix(args) -> int:
+    import numpy as np
+
     import gmds_jax as gj
-    from gmds_jax._files import check_output_path
+    from gmds_jax._files import atomic_path, check_output_path
 
     check_output_path(args.out, "--out")
     check_output_path(_names_path(args.out), "--out (row names)")
+    if args.lower_bounds:
+        check_output_path(_lower_path(args.out), "--out (lower bounds)")
     _figure_path(args.plot)
-    own = {os.path.realpath(p) for p in (args.out, _names_path(args.out), args.plot) if p}
+    own = {os.path.realpath(p) for p in (args.out, _names_path(args.out), _lower_path(args.out), args.plot) if p}
     paths = gj.datasets.image_paths(args.folder)
     skipped = [p for p in paths if os.path.realpath(p) in own]  # this command's own outputs, from an earlier run
     if skipped:
@@ -309,11 +318,24 @@ def _cmd_matrix(args) -> int:
     t0 = time.perf_counter()
     chunks = _chunks_folder(args.out)
     # A generator: each shape is prepared as it is loaded, and its full-size copy dropped.
+    gh_only = {"--distance": args.distance, "--p": args.p, "--lower-bounds": args.lower_bounds or None}
+    if args.kind != "gh" and any(v is not None for v in gh_only.values()):
+        raise ValueError(f"{', '.join(k for k, v in gh_only.items() if v is not None)}: only with --kind gh")
+    if args.p is not None and (args.distance or "linf") != "lp":
+        raise ValueError("--p is the exponent of --distance lp")
+    gh = {} if args.kind != "gh" else {"distance": args.distance, "lower_bounds": args.lower_bounds, **({"p": args.p} if args.p is not None else {})}
     D = gj.pairwise_distances(
         _loaded(paths, args), kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size,
-        threads=args.threads, loss=args.loss, checkpoint=None if args.no_resume else chunks,
+        threads=args.threads, loss=None if args.loss == "linf" and args.distance == "lp" else args.loss,
+        checkpoint=None if args.no_resume else chunks, **gh,
     )  # fmt: skip
     names = [os.path.basename(p) for p in paths]
+    if args.lower_bounds:
+        D, L = D
+        with atomic_path(_lower_path(args.out)) as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, L)
+        print(f"wrote {_lower_path(args.out)} (certified lower bounds of the GH distances)", file=sys.stderr)
     names_path = _save_matrix(D, names, args.out)
     shutil.rmtree(chunks, ignore_errors=True)  # the matrix is written: its chunks are no longer needed
     print(f"wrote {args.out} ({len(names)}×{len(names)}, {args.kind}) and {names_path} in {time.perf_counter() - t0:.1f} s")
@@ -523,6 +545,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--kind", choices=("gh", "cf", "partial"), default="gh",
         help="gh (default, Gromov-Hausdorff), cf (canonical forms), partial (Salukwadze distance; slow: a frontier per pair)",
     )  # fmt: skip
+    p.add_argument(
+        "--distance", choices=("linf", "lp"), default=None,
+        help="gh value of each pair: linf (default with --loss linf: ½ max distortion, the paper's) or lp "
+        "(½ measure-weighted L_p mean distortion at --p, of maps optimised for it; default with --loss l2)",
+    )  # fmt: skip
+    p.add_argument("--p", type=_number(1.0), default=None, help="exponent of --distance lp (default 2)")
+    p.add_argument("--lower-bounds", action="store_true", help="also write D.lower.npy: certified lower bounds of the GH distances (gh only)")
     p.add_argument("--plot", metavar="SPACE.png", help="also write the shape-space figure (2-D MDS of the matrix)")
     p.add_argument("--batch-size", type=_integer(1), default=16, help="pairs per vmapped chunk (default 16)")
     p.add_argument(

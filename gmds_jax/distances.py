@@ -24,7 +24,7 @@ from .losses import check_loss
 from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.bounds import gh_lower_bound
-from .solvers.gh import GHSolution, GMDSOptions, correspondence_tables, distortions, solve_gh
+from .solvers.gh import GHSolution, GMDSOptions, correspondence_tables, distortions, mean_distortion, solve_gh
 from .solvers.init import init_method
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
@@ -78,6 +78,9 @@ class GHResult(_PairMaps):
       distance: ½·max{dis f, dis g, dis(f, g)} (eq. 38), evaluated exactly on the final maps.
       dis_f, dis_g, dis_fg: the three distortions.
       stress: Σ μ_i μ_j r² over the three families of terms (eq. 40 with unit weights).
+      lp_distance: ½ (Σ w |r|^p / Σ w)^{1/p}, the measure-weighted L_p mean of the same
+        distortions (a GH_p-style value, ≤ distance), at p = the options' ``p`` (2 unless
+        loss="lp"): the quantity that loss="l2" / "lp" maps minimise.
       lower_bound: a certified lower bound on d_GH between the two finite spaces the distance
         compares (a's samples with g's images, b's samples with f's images; the same
         interpolated geodesics): d_GH of these spaces lies in [lower_bound, distance]
@@ -94,6 +97,7 @@ class GHResult(_PairMaps):
     dis_g: Float[Array, ""]
     dis_fg: Float[Array, ""]
     stress: Float[Array, ""]
+    lp_distance: Float[Array, ""]
     lower_bound: Float[Array, ""]
 
 
@@ -191,7 +195,8 @@ def _solve_fields(A: Sampled, B: Sampled, opts: GMDSOptions) -> dict:
     sol: GHSolution = solve_gh(A, B, opts)
     lower_bound = gh_lower_bound(*correspondence_tables(A, B, sol.f, sol.g))
     return dict(
-        distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress, lower_bound=lower_bound,
+        distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress,
+        lp_distance=mean_distortion(A, B, sol.f, sol.g, opts.p), lower_bound=lower_bound,
         **_pair_maps(A, B, sol.f, sol.g),
     )  # fmt: skip
 

@@ -23,7 +23,8 @@ from ._jit import jit
 from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
 from .geometry.mesh import Shape
 from .problems import Sampled, bucket_size, select, stack_padded
-from .solvers.gh import GMDSOptions, solve_gh
+from .solvers.bounds import gh_lower_bound
+from .solvers.gh import GMDSOptions, correspondence_tables, mean_distortion, solve_gh
 from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
@@ -31,6 +32,7 @@ __all__ = ["pairwise_distances", "prepare_shapes", "NORMALIZATIONS"]
 
 NORMALIZATIONS = ("area", "none")
 KINDS = ("gh", "cf", "partial")
+DISTANCES = ("linf", "lp")
 
 
 def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list[Sampled]:
@@ -49,18 +51,26 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
     return out
 
 
-@jit(static_argnames=("opts", "popts"), exported=True)
-def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None):
-    """Distances of the pairs (stack_a[ia], stack_b[ib]): d_GH, or with ``popts`` the
-    Salukwadze distance of the frontier at ``lambdas``."""
+@jit(static_argnames=("opts", "popts", "values"), exported=True)
+def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None, values=("linf",)):
+    """(n, len(values)) values of the pairs (stack_a[ia], stack_b[ib]): "linf" (d_GH), "lp"
+    (``mean_distortion`` at opts.p), "lower_bound" (``gh_lower_bound``); or with ``popts`` (n, 1)
+    the Salukwadze distance of the frontier at ``lambdas``."""
 
     def one(i, j):
         if popts is None:
-            return solve_gh(select(stack_a, i), select(stack_b, j), opts).distance
+            A, B = select(stack_a, i), select(stack_b, j)
+            sol = solve_gh(A, B, opts)
+            compute = {
+                "linf": lambda: sol.distance,
+                "lp": lambda: mean_distortion(A, B, sol.f, sol.g, opts.p),
+                "lower_bound": lambda: gh_lower_bound(*correspondence_tables(A, B, sol.f, sol.g)),
+            }
+            return jnp.stack([compute[v]() for v in values])
         # The frontier solver pads and stacks the pair (both role assignments): copies.
         A = jax.tree.map(lambda x: x[i], stack_a)
         B = jax.tree.map(lambda x: x[j], stack_b)
-        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))
+        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))[None]
 
     return jax.vmap(one)(ia, ib)
 
@@ -118,10 +128,12 @@ def pairwise_distances(
     batch_size: int = 16,
     threads: int | None = None,
     progress: bool = True,
-    loss: str = "linf",
+    loss: str | None = None,
+    distance: str | None = None,
+    lower_bounds: bool = False,
     checkpoint: str | os.PathLike | None = None,
     **options,
-) -> np.ndarray:
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """(K, K) symmetric matrix of distances between ``shapes`` (zero diagonal).
 
     Args:
@@ -141,8 +153,14 @@ def pairwise_distances(
         same shapes and options reads the stored chunks back instead of solving them (the
         matrix equals an uninterrupted run's exactly).  The caller removes it when done
         (``gmds-jax matrix`` does, after writing the matrix).
-      loss, **options: as in ``gromov_hausdorff``; for "partial" also ``lambdas``,
-        ``alternations`` and ``crispness`` as in ``partial_similarity``.
+      distance: for kind="gh", the value of each pair: "linf" (½ max distortion, the paper's
+        d_GH estimate) or "lp" (``GHResult.lp_distance``, the measure-weighted L_p mean at
+        ``p``, default 2).  The maps are optimised for it: by default loss "lp" with that p for
+        "lp" and "linf" for "linf" (with ``loss`` given, "lp" for the losses "l2" / "lp").
+      lower_bounds: also return the (K, K) matrix of ``GHResult.lower_bound`` (kind="gh"):
+        ``(D, L)``, each L ≤ the L∞ distance of the same maps.
+      loss, **options: as in ``gromov_hausdorff`` (``p`` included); for "partial" also
+        ``lambdas``, ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -154,9 +172,21 @@ def pairwise_distances(
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
         popts = partial_options(**{k: options.pop(k) for k in ("alternations", "crispness") if k in options})
-    if kind == "cf" and (options or loss != "linf"):  # nothing is silently ignored
-        stray = sorted(options) + (["loss"] if loss != "linf" else [])
+    if kind == "cf" and (options or loss is not None or distance is not None or lower_bounds):  # nothing is silently ignored
+        given = {"loss": loss, "distance": distance, "lower_bounds": lower_bounds or None}
+        stray = sorted(options) + [k for k, v in given.items() if v is not None]
         raise ValueError(f"kind='cf' (canonical forms, SMACOF) takes no GMDS or partial options, got {stray}")
+    if kind == "partial" and (distance is not None or lower_bounds):
+        raise ValueError("distance and lower_bounds are options of kind='gh' (the partial matrix holds Salukwadze distances)")
+    if distance is not None and distance not in DISTANCES:
+        raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
+    if loss is None:
+        loss = "lp" if distance == "lp" else "linf"
+    if distance is None:
+        distance = "lp" if loss in ("l2", "lp") else "linf"
+    if loss == "lp" and options.get("p") is None:
+        options["p"] = 2.0
+    values = (distance, "lower_bound") if lower_bounds else (distance,)
     opts = gmds_options(loss, **options) if kind != "cf" else None
     # The input is read once: an iterator of shapes (as the command line passes) is prepared
     # one shape at a time, and only the prepared copies stay in memory.
@@ -175,11 +205,11 @@ def pairwise_distances(
     # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
     first = np.where([keys[i] <= keys[j] for i, j in zip(i_up, j_up)], i_up, j_up)
     second = np.where(first == i_up, j_up, i_up)
-    D = np.zeros((K, K))
+    D = np.zeros((K, K, len(values) if kind == "gh" else 1))
     store = None
     if checkpoint is not None:
         lam = None if lambdas is None else np.asarray(lambdas).tolist()
-        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, opts, popts, lam, keys)
+        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, opts, popts, lam, keys, values)
     bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
 
     def finished(index, rows, cols, values):
@@ -202,7 +232,7 @@ def pairwise_distances(
             for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64))):
                 rows, cols = first[k : k + n], second[k : k + n]
                 if not resumed(index, rows, cols):
-                    finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n])
+                    finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n, None])
         else:
             stacks, group, position = _group_stacks(prepared, release=True)  # frees the prepared copies
             jobs = []  # (compiled shape, rows, columns, stack a, stack b, indices a, indices b) per chunk
@@ -215,7 +245,7 @@ def pairwise_distances(
 
             def solve(index):
                 _, rows, cols, stack_a, stack_b, a, b = jobs[index]
-                return index, rows, cols, np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas))[: len(rows)]
+                return index, rows, cols, np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas, values))[: len(rows)]
 
             compiled = set()
             with ThreadPoolExecutor(max_workers=threads) as pool:
@@ -232,7 +262,7 @@ def pairwise_distances(
                     finished(*future.result())
     finally:
         bar.close()
-    D = np.maximum(D, D.T)  # one triangle is filled: mirror it (exactly symmetric)
+    D = np.maximum(D, D.transpose(1, 0, 2))  # one triangle is filled: mirror it (exactly symmetric)
     if not np.all(np.isfinite(D)):
         raise FloatingPointError("non-finite distances; check the shapes' geodesic matrices")
-    return D
+    return (D[..., 0], D[..., 1]) if lower_bounds else D[..., 0]

@@ -37,3 +37,22 @@ def human():
     from gmds_jax import datasets
 
     return datasets.articulated_shape("human", seed=3)
+
+
+#: three small shapes (two poses of one class, one of another) shared by the tests of the
+#: distance values, so that they compile the same few solver programs.
+SMALL_SHAPES = (("quadruped", 1), ("quadruped", 2), ("star", 3))
+
+
+def small_mask(k: int):
+    from gmds_jax import datasets
+
+    c, seed = SMALL_SHAPES[k]
+    return datasets.articulated_shape(c, seed=seed, size=100).mask
+
+
+@pytest.fixture(scope="session")
+def small_shapes():
+    import gmds_jax as gj
+
+    return [gj.load_shape(small_mask(k), n_vertices=300) for k in range(len(SMALL_SHAPES))]

@@ -94,9 +94,8 @@ def test_bound_is_zero_for_isometric_tables(dtype):
 
 
 @pytest.fixture(scope="module")
-def pairs():
-    shapes = [gj.load_shape(datasets.articulated_shape(c, seed=s).mask, n_vertices=300) for c, s in (("quadruped", 1), ("quadruped", 2), ("star", 3), ("tongs", 4))]
-    return [(a, b) for i, a in enumerate(shapes) for b in shapes[i:]]
+def pairs(small_shapes):
+    return [(a, b) for i, a in enumerate(small_shapes) for b in small_shapes[i:]]
 
 
 def test_every_gmds_result_lies_above_its_certified_bound(pairs):
@@ -124,3 +123,32 @@ def test_the_tables_are_those_of_the_reported_distance(pairs):
     np.testing.assert_allclose(0.5 * float(jnp.max(jnp.abs(T_B - T_A))), float(r.distance), rtol=1e-6)
     np.testing.assert_array_equal(np.diag(np.asarray(T_A)), 0.0)
     assert float(gh_lower_bound(T_A, T_B)) == pytest.approx(float(r.lower_bound), abs=1e-6)
+
+
+@pytest.mark.slow
+def test_matrix_of_lower_bounds_equals_single_calls(small_shapes):
+    D, L = gj.pairwise_distances(small_shapes, n_samples=20, lower_bounds=True, progress=False)
+    assert L.shape == D.shape == (3, 3) and np.array_equal(L, L.T) and np.all(np.diag(L) == 0)
+    assert np.all(L <= D) and np.all(L[~np.eye(3, dtype=bool)] > 0)
+    prepared = gj.pairwise.prepare_shapes(small_shapes, 20)
+    single = gj.gromov_hausdorff(prepared[0], prepared[2], n_samples=20)
+    assert D[0, 2] == pytest.approx(float(single.distance), rel=1e-4)
+    assert L[0, 2] == pytest.approx(float(single.lower_bound), rel=1e-4, abs=1e-6)
+
+
+def test_matrix_command_writes_lower_bounds(tmp_path):
+    from PIL import Image
+
+    from gmds_jax.cli import main
+
+    from .conftest import small_mask
+
+    folder = tmp_path / "shapes"
+    folder.mkdir()
+    for k in range(3):
+        Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
+    out = tmp_path / "D.npy"
+    assert main(["matrix", str(folder), "--out", str(out), "--n-vertices", "300", "--n-samples", "20", "--lower-bounds"]) == 0
+    D, L = np.load(out), np.load(tmp_path / "D.lower.npy")
+    assert L.shape == D.shape == (3, 3) and np.all(L <= D) and L[0, 2] > 0
+    assert main(["matrix", str(folder), "--out", str(tmp_path / "C.npy"), "--kind", "cf", "--lower-bounds"]) == 2

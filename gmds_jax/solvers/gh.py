@@ -22,7 +22,7 @@ from ..problems import Sampled
 from .embedding import Field, MeshPoints, at_points, field, place_at_vertices, sweep, with_field
 from .init import best_discrete_maps, descriptors
 
-__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "correspondence_tables", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
+__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "mean_distortion", "correspondence_tables", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,6 +144,24 @@ def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str 
     r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
     stress = _stress(r_f, r_g, r_m, A.measure, B.measure, loss, p, eps)
     return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
+
+
+def mean_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, p: float):
+    """½ (Σ w |r|^p / Σ w)^{1/p}: the measure-weighted L_p mean of the distortions of the three
+    term families (eq. 40's weights μ_i μ_j, ν_k ν_l, μ_i ν_k; pairs i ≠ j), a GH_p-style
+    value (Mémoli).  At most the L∞ distance ½ max |r|, and its limit as p → ∞."""
+    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
+    mu, nu = A.measure, B.measure
+    terms = (r_f, r_g, r_m)
+    weights = (
+        jnp.outer(mu, mu) * (1 - jnp.eye(mu.shape[0], dtype=mu.dtype)), jnp.outer(nu, nu) * (1 - jnp.eye(nu.shape[0], dtype=nu.dtype)),
+        jnp.outer(mu, nu),
+    )  # fmt: skip
+    # Relative to the largest |r| (no overflow at large p; a zero distortion stays zero).
+    scale = _max_distortion(*terms, ())
+    safe = jnp.where(scale > 0, scale, 1.0)
+    mean = sum(jnp.sum(w * (jnp.abs(r) / safe) ** p) for r, w in zip(terms, weights)) / sum(jnp.sum(w) for w in weights)
+    return 0.5 * scale * mean ** (1.0 / p)
 
 
 def correspondence_tables(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
