@@ -258,14 +258,21 @@ def _names_path(out: str) -> str:
     return (out[:-4] if out.endswith(".npy") else out) + ".names.txt"
 
 
-def _save_matrix(D, names, out):
+def _save_npy(array, path: str) -> None:
+    """``array`` written to ``path`` atomically (complete or absent)."""
     import numpy as np
 
     from gmds_jax._files import atomic_path
 
-    with atomic_path(out) as tmp:
+    with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.save(fh, D)
+            np.save(fh, array)
+
+
+def _save_matrix(D, names, out):
+    from gmds_jax._files import atomic_path
+
+    _save_npy(D, out)
     with atomic_path(_names_path(out)) as tmp:
         with open(tmp, "w") as fh:
             fh.write("\n".join(names) + "\n")
@@ -297,11 +304,14 @@ def _lower_path(out: str) -> str:
 
 
 def _cmd_matrix(args) -> int:
-    import numpy as np
-
     import gmds_jax as gj
-    from gmds_jax._files import atomic_path, check_output_path
+    from gmds_jax._files import check_output_path
 
+    gh_only = {"--distance": args.distance, "--p": args.p, "--lower-bounds": args.lower_bounds or None}
+    if args.kind != "gh" and any(v is not None for v in gh_only.values()):
+        raise ValueError(f"{', '.join(k for k, v in gh_only.items() if v is not None)}: only with --kind gh")
+    if args.p is not None and args.distance != "lp":
+        raise ValueError("--p is the exponent of --distance lp")
     check_output_path(args.out, "--out")
     check_output_path(_names_path(args.out), "--out (row names)")
     if args.lower_bounds:
@@ -318,11 +328,6 @@ def _cmd_matrix(args) -> int:
     t0 = time.perf_counter()
     chunks = _chunks_folder(args.out)
     # A generator: each shape is prepared as it is loaded, and its full-size copy dropped.
-    gh_only = {"--distance": args.distance, "--p": args.p, "--lower-bounds": args.lower_bounds or None}
-    if args.kind != "gh" and any(v is not None for v in gh_only.values()):
-        raise ValueError(f"{', '.join(k for k, v in gh_only.items() if v is not None)}: only with --kind gh")
-    if args.p is not None and (args.distance or "linf") != "lp":
-        raise ValueError("--p is the exponent of --distance lp")
     gh = {} if args.kind != "gh" else {"distance": args.distance, "lower_bounds": args.lower_bounds, **({"p": args.p} if args.p is not None else {})}
     D = gj.pairwise_distances(
         _loaded(paths, args), kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size,
@@ -332,9 +337,7 @@ def _cmd_matrix(args) -> int:
     names = [os.path.basename(p) for p in paths]
     if args.lower_bounds:
         D, L = D
-        with atomic_path(_lower_path(args.out)) as tmp:
-            with open(tmp, "wb") as fh:
-                np.save(fh, L)
+        _save_npy(L, _lower_path(args.out))
         print(f"wrote {_lower_path(args.out)} (certified lower bounds of the GH distances)", file=sys.stderr)
     names_path = _save_matrix(D, names, args.out)
     shutil.rmtree(chunks, ignore_errors=True)  # the matrix is written: its chunks are no longer needed

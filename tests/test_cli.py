@@ -12,7 +12,7 @@ from gmds_jax import datasets
 from gmds_jax.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"], ["partial", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"], ["partial", "--help"], ["evaluate", "--help"]])
 def test_help(args):
     out = subprocess.run([sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True)
     assert "usage: gmds-jax" in out.stdout
