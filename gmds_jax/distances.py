@@ -25,7 +25,6 @@ from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, 
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GHSolution, GMDSOptions, correspondence_tables, distortions, mean_distortion, solve_gh
-from .solvers.init import init_method
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
@@ -118,33 +117,7 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
     unknown = set(kwargs) - set(defaults)
     if unknown:
         raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(set(defaults) - {'loss', 'p', 'eps'})}")
-    for name, value in kwargs.items():  # each option of the type of its default (a string "5" fails here, not in XLA)
-        default = defaults[name]
-        if isinstance(default, bool):
-            if not isinstance(value, (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {value!r}")
-            kwargs[name] = bool(value)
-        elif isinstance(default, int) and not (name == "hypothesis_levels" and value is None):
-            kwargs[name] = positive_int(value, name)
-        elif isinstance(default, float):
-            kwargs[name] = finite_number(value, name)
-        elif isinstance(default, str) and not isinstance(value, str):
-            raise ValueError(f"{name} must be a string, got {value!r}")
-    opts = GMDSOptions(loss=loss, p=2.0 if p is None else float(p), eps=1.0 if eps is None else float(eps), **kwargs)
-    if opts.init_points < 3 or opts.candidates < 1:
-        raise ValueError(f"need init_points >= 3 and candidates >= 1, got {opts.init_points} and {opts.candidates}")
-    method = init_method(opts.init, opts.init_points, opts.candidates)  # raises on an unknown name
-    if method in ("exhaustive", "both") and opts.candidates**opts.init_points > 2_000_000:
-        raise ValueError(f"init={opts.init!r} searches candidates**init_points = {opts.candidates**opts.init_points} maps (at most 2e6); use init='greedy' or fewer points")
-    if opts.hypothesis_levels is not None and opts.hypothesis_levels < 1:
-        raise ValueError(f"hypothesis_levels must be >= 1 or None, got {opts.hypothesis_levels}")
-    if opts.rounds < 1 or opts.sweeps < 1:
-        raise ValueError("rounds and sweeps must be >= 1")
-    if not (opts.descriptor_radius > 0 and opts.mixed_weight >= 0 and opts.descriptor_bins >= 2):
-        raise ValueError("need descriptor_radius > 0, mixed_weight >= 0 and descriptor_bins >= 2")
-    if not 1 <= opts.hypotheses <= 4:
-        raise ValueError(f"hypotheses must be 1 to 4, got {opts.hypotheses}")
-    return opts
+    return GMDSOptions(loss=loss, p=2.0 if p is None else p, eps=1.0 if eps is None else eps, **kwargs)  # validates itself
 
 
 def check_dtypes(*shapes) -> None:

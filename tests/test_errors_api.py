@@ -60,6 +60,21 @@ def test_sample_count_as_a_jax_integer(pair):
 def test_bad_gmds_options(pair, options, match):
     with pytest.raises(ValueError, match=match):
         gj.gromov_hausdorff(*pair, **options)
+    if "lambdas" not in options:  # GMDSOptions validates itself: building it directly checks the same
+        with pytest.raises(ValueError, match=match):
+            gj.GMDSOptions(**options)
+
+
+def test_gmds_options_store_plain_numbers():
+    # numpy scalars become Python numbers, so equal options hash equal (one compiled program)
+    opts = gj.GMDSOptions(rounds=np.int64(3), mixed_weight=np.float32(0.5), reflections=np.bool_(False))
+    assert opts == gj.GMDSOptions(rounds=3, mixed_weight=0.5, reflections=False)
+    assert hash(opts) == hash(gj.GMDSOptions(rounds=3, mixed_weight=0.5, reflections=False))
+    assert type(opts.rounds) is int and type(opts.mixed_weight) is float and type(opts.reflections) is bool
+    with pytest.raises(ValueError, match="searches candidates\\*\\*init_points"):
+        gj.GMDSOptions(init="exhaustive", init_points=10)
+    with pytest.raises(ValueError, match="hypotheses must be 1 to 4"):
+        gj.GMDSOptions(hypotheses=5)
 
 
 @pytest.mark.parametrize(

@@ -15,19 +15,22 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from ..losses import irls_weights, linf_schedule, rho
+from .._checks import finite_number, positive_int
+from ..losses import check_loss, irls_weights, linf_schedule, rho
 from ..problems import Sampled
 from .embedding import Field, MeshPoints, at_points, field, place_at_vertices, sweep, with_field
-from .init import best_discrete_maps, descriptors
+from .init import best_discrete_maps, descriptors, init_method
 
 __all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "mean_distortion", "correspondence_tables", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
 class GMDSOptions:
-    """Static solver options (hashable; part of the compiled function's identity).
+    """Static solver options (hashable; part of the compiled function's identity), validated
+    at construction: a bad value raises ``ValueError`` naming the field.
 
     Attributes:
       loss: "linf" (default, the paper's target), "l2", "lp", "huber", "geman_mcclure".
@@ -65,6 +68,40 @@ class GMDSOptions:
     reflections: bool = True
     hypotheses: int = 4
     hypothesis_levels: int | None = 2
+
+    def __post_init__(self):
+        """Every field checked at construction (``ValueError`` naming it), so an invalid option
+        never reaches XLA; numbers are stored as Python int / float (one hash per value)."""
+        for f in dataclasses.fields(self):
+            value, default = getattr(self, f.name), f.default
+            if isinstance(default, bool):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise ValueError(f"{f.name} must be True or False, got {value!r}")
+                value = bool(value)
+            elif isinstance(default, int) and not (f.name == "hypothesis_levels" and value is None):
+                value = positive_int(value, f.name)
+            elif isinstance(default, float):
+                value = finite_number(value, f.name)
+            elif isinstance(default, str) and not isinstance(value, str):
+                raise ValueError(f"{f.name} must be a string, got {value!r}")
+            object.__setattr__(self, f.name, value)
+        check_loss(self.loss, self.p, self.eps)
+        if self.init_points < 3:
+            raise ValueError(f"need init_points >= 3, got {self.init_points}")
+        method = init_method(self.init, self.init_points, self.candidates)  # raises on an unknown name
+        if method in ("exhaustive", "both") and self.candidates**self.init_points > 2_000_000:
+            raise ValueError(
+                f"init={self.init!r} searches candidates**init_points = {self.candidates**self.init_points} maps (at most 2e6); "
+                "use init='greedy' or fewer points"
+            )
+        if not self.descriptor_radius > 0:
+            raise ValueError(f"need descriptor_radius > 0, got {self.descriptor_radius}")
+        if self.descriptor_bins < 2:
+            raise ValueError(f"descriptor_bins must be >= 2, got {self.descriptor_bins}")
+        if self.mixed_weight < 0:
+            raise ValueError(f"mixed_weight must be >= 0, got {self.mixed_weight}")
+        if not 1 <= self.hypotheses <= 4:
+            raise ValueError(f"hypotheses must be 1 to 4, got {self.hypotheses}")
 
 
 class GHSolution(eqx.Module):
