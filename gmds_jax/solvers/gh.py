@@ -144,15 +144,21 @@ def _residuals(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Fi
 
     ``f`` and ``g`` may carry their fields (``Field``, as the solver keeps them); all
     distances are then read from the fields."""
-    f = f if isinstance(f, Field) else with_field(B, f)
-    g = g if isinstance(g, Field) else with_field(A, g)
+    d_b_ff, d_a_gg, d_a_g, d_b_f = _image_distances(A, B, f, g)
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
     n, m = DA.shape[0], DB.shape[0]
-    r_f = (at_points(f.values, B, f.points) - DA) * (1 - jnp.eye(n, dtype=DA.dtype))
-    r_g = (at_points(g.values, A, g.points) - DB) * (1 - jnp.eye(m, dtype=DA.dtype))
-    d_a_g = g.values[A.samples]  # (n, m) d_S(s_i, g(q_k))
-    d_b_f = f.values[B.samples]  # (m, n) d_Q(q_k, f(s_i))
+    r_f = (d_b_ff - DA) * (1 - jnp.eye(n, dtype=DA.dtype))
+    r_g = (d_a_gg - DB) * (1 - jnp.eye(m, dtype=DA.dtype))
     return r_f, r_g, d_a_g - d_b_f.T, d_a_g, d_b_f
+
+
+def _image_distances(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field):
+    """The interpolated distances the residuals compare with the sample geodesics:
+    d_B(f(s_i), f(s_j)) (n, n) and d_A(g(q_k), g(q_l)) (m, m) (diagonals as interpolated),
+    d_A(s_i, g(q_k)) (n, m) and d_B(q_k, f(s_i)) (m, n)."""
+    f = f if isinstance(f, Field) else with_field(B, f)
+    g = g if isinstance(g, Field) else with_field(A, g)
+    return at_points(f.values, B, f.points), at_points(g.values, A, g.points), g.values[A.samples], f.values[B.samples]
 
 
 def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
@@ -184,21 +190,18 @@ def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str 
 
 
 def mean_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, p: float):
-    """½ (Σ w |r|^p / Σ w)^{1/p}: the measure-weighted L_p mean of the distortions of the three
-    term families (eq. 40's weights μ_i μ_j, ν_k ν_l, μ_i ν_k; pairs i ≠ j), a GH_p-style
+    """½ (Σ w |r|^p / Σ w)^{1/p}: the L_p mean of the distortions with the weights of the
+    stress that loss="lp" minimises (eq. 40: μ_i μ_j, ν_k ν_l per pair, μ_i ν_k), a GH_p-style
     value (Mémoli).  At most the L∞ distance ½ max |r|, and its limit as p → ∞."""
     r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
     mu, nu = A.measure, B.measure
-    terms = (r_f, r_g, r_m)
-    weights = (
-        jnp.outer(mu, mu) * (1 - jnp.eye(mu.shape[0], dtype=mu.dtype)), jnp.outer(nu, nu) * (1 - jnp.eye(nu.shape[0], dtype=nu.dtype)),
-        jnp.outer(mu, nu),
-    )  # fmt: skip
     # Relative to the largest |r| (no overflow at large p; a zero distortion stays zero).
-    scale = _max_distortion(*terms, ())
+    scale = _max_distortion(r_f, r_g, r_m)
     safe = jnp.where(scale > 0, scale, 1.0)
-    mean = sum(jnp.sum(w * (jnp.abs(r) / safe) ** p) for r, w in zip(terms, weights)) / sum(jnp.sum(w) for w in weights)
-    return 0.5 * scale * mean ** (1.0 / p)
+    stress = _stress(r_f / safe, r_g / safe, r_m / safe, mu, nu, "lp", p, 1.0)
+    off_n, off_m = (1 - jnp.eye(x.shape[0], dtype=x.dtype) for x in (mu, nu))
+    total_weight = _stress(off_n, off_m, jnp.ones_like(r_m), mu, nu, "lp", p, 1.0)  # every |r| = 1
+    return 0.5 * scale * (stress / total_weight) ** (1.0 / p)
 
 
 def correspondence_tables(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
@@ -206,14 +209,13 @@ def correspondence_tables(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
     correspondence, X' = (A's samples, g's images) on A and Y' = (f's images, B's samples) on B,
     paired index by index ((s_i, f(s_i)) and (g(q_k), q_k)).  The same interpolated distances
     as the residuals of eq. 38 (zero diagonals): ½ max |T_B − T_A| is the distance."""
-    f, g = with_field(B, f), with_field(A, g)
+    d_b_ff, d_a_gg, d_a_g, d_b_f = _image_distances(A, B, f, g)
 
     def off_diagonal(x):
         return x * (1 - jnp.eye(x.shape[0], dtype=x.dtype))
 
-    d_a_g, d_b_f = g.values[A.samples], f.values[B.samples]  # (n, m), (m, n)
-    T_A = jnp.block([[off_diagonal(A.sample_geodesics()), d_a_g], [d_a_g.T, off_diagonal(at_points(g.values, A, g.points))]])
-    T_B = jnp.block([[off_diagonal(at_points(f.values, B, f.points)), d_b_f.T], [d_b_f, off_diagonal(B.sample_geodesics())]])
+    T_A = jnp.block([[off_diagonal(A.sample_geodesics()), d_a_g], [d_a_g.T, off_diagonal(d_a_gg)]])
+    T_B = jnp.block([[off_diagonal(d_b_ff), d_b_f.T], [d_b_f, off_diagonal(B.sample_geodesics())]])
     return T_A, T_B
 
 
