@@ -72,6 +72,22 @@ def test_bound_is_below_the_exact_distance_and_near_the_exact_distance_set_bound
     assert lb >= 0.5 * abs(DX.max() - DY.max()) - 1e-12  # the diameter bound is contained
 
 
+@pytest.mark.parametrize("sizes", [(30, 30), (30, 12), (8, 30)])
+def test_bound_on_shape_geodesics_is_symmetric_and_near_the_exact_bound(small_shapes, sizes):
+    # Sample geodesics of real shapes: unlike random point clouds (where it equals the
+    # eccentricity bound), the distance-set bound is well above the eccentricity bound here,
+    # so the grid evaluation is what is tested.
+    # two poses of one class, sampled at different densities
+    DX, DY = (np.asarray(gj.sampled(small_shapes[k], n).sample_geodesics(), np.float64) for k, n in zip((0, 1), sizes))
+    lb = _bound(DX, DY)
+    assert lb == _bound(DY, DX)  # both directions of the max count
+    step = max(DX.max(), DY.max()) / (GRID - 1)
+    exact_lb = exact_distance_set_bound(DX, DY)
+    assert exact_lb - step <= lb <= exact_lb + 1e-12
+    E = np.abs(DX.max(1)[:, None] - DY.max(1)[None])
+    assert exact_lb > 0.5 * max(E.min(1).max(), E.min(0).max()) + step
+
+
 @pytest.mark.parametrize("n", [1, 3, 7])
 def test_bound_is_exact_against_a_point_and_between_simplices(n):
     # d_GH(X, point) = ½ diam X; two simplices with edges a and b: ½ |a − b| (n ≥ 2).
