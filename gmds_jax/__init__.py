@@ -12,6 +12,7 @@ from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, g
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, sampled
+from .store import PreparedShapes
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
@@ -36,6 +37,7 @@ __all__ = [
     "voronoi_cells",
     "Sampled",
     "sampled",
+    "PreparedShapes",
     "GMDSOptions",
     "GHResult",
     "gromov_hausdorff",

@@ -285,22 +285,66 @@ def _chunks_folder(out: str) -> str:
     return os.path.join(folder, f".{name}.chunks")
 
 
-def _loaded(paths, args):
-    """The shapes of ``paths``, one at a time, under a progress bar that is closed (its line
-    ended) before any error is printed; errors name the file."""
+def _prepared(paths, args, n_samples: int):
+    """The image files ``paths`` as ``PreparedShapes`` (through the shape cache unless
+    --no-cache), each prepared (or found in the cache) once here under a progress bar that is
+    closed before any error is printed; errors name the file."""
     from tqdm import tqdm
 
-    with tqdm(paths, desc="loading shapes", unit="shape") as bar:
-        for path in bar:
-            try:
-                yield _load(path, args)
-            except ValueError as err:
-                raise ValueError(f"{path}: {err}") from None
+    import gmds_jax as gj
+
+    cache = False if args.no_cache else args.cache
+    shapes = gj.PreparedShapes(
+        paths, n_samples=n_samples, normalize=args.normalize, cache=cache, n_vertices=args.n_vertices, threshold=args.threshold,
+        foreground=args.foreground, geodesic_method=args.geodesics,
+    )  # fmt: skip
+    try:
+        with tqdm(range(len(shapes)), desc="preparing shapes", unit="shape") as bar:
+            for k in bar:
+                shapes.info(k)
+    except BaseException:
+        shapes.close()
+        raise
+    return shapes
+
+
+def _distributed(args) -> None:
+    """``jax.distributed.initialize`` from --coordinator (``auto``: the cluster's own variables,
+    e.g. SLURM or Open MPI), before any other JAX call; CPU processes talk through gloo."""
+    if args.coordinator is None:
+        if args.num_processes is not None or args.process_id is not None:
+            raise ValueError("--num-processes and --process-id go with --coordinator HOST:PORT")
+        return
+    import jax
+
+    if args.coordinator != "auto":
+        if args.num_processes is None or args.process_id is None:
+            raise ValueError("--coordinator HOST:PORT needs --num-processes and --process-id")
+        if args.process_id >= args.num_processes:
+            raise ValueError(f"--process-id {args.process_id} must be below --num-processes {args.num_processes}")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    if args.coordinator == "auto":
+        jax.distributed.initialize()
+    else:
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes, process_id=args.process_id)
 
 
 def _lower_path(out: str) -> str:
     """Where ``gmds-jax matrix --lower-bounds`` writes the lower bounds of the matrix ``out``."""
     return (out[:-4] if out.endswith(".npy") else out) + ".lower.npy"
+
+
+def _print_estimate(plan: dict) -> None:
+    mib = 2.0**20
+    blocks = "1 block" if plan["blocks"] == 1 else f"{plan['blocks']} blocks of {plan['block_size']} shapes ({plan['block_pairs']} block pairs)"
+    print(f"{plan['shapes']} shapes, {plan['pairs']} pairs, {plan['groups']} size group(s), {blocks}")
+    print(f"memory model: {plan['bytes_per_shape'] / mib:.1f} MiB per shape in flight, at most {plan['shapes_in_flight']} in flight ({plan['bytes_in_flight'] / mib:.0f} MiB)")
+    print(
+        f"calibration: {plan['calibration_pairs']} pairs of {plan['calibration_shapes']} shapes at {plan['pairs_per_s']:.1f} pairs/s "
+        f"(compilation {plan['compile_s']:.1f} s, nothing once cached), peak memory {plan['peak_rss_calibration'] / mib:.0f} MiB"
+    )
+    print(f"expected: {plan['expected_s']:.0f} s of solving ({plan['expected_s'] / 3600:.2f} h), peak memory {plan['expected_peak_rss'] / mib:.0f} MiB")
+    print(json.dumps(plan))
 
 
 def _cmd_matrix(args) -> int:
@@ -325,15 +369,31 @@ def _cmd_matrix(args) -> int:
         paths = [p for p in paths if p not in skipped]
     if len(paths) < 2:
         raise ValueError(f"need at least two images in {args.folder!r}, found {len(paths)}")
+    if args.no_cache and args.cache is not None:
+        raise ValueError("--cache and --no-cache: choose one")
+    if args.cache is not None:
+        from gmds_jax._files import check_output_folder
+
+        check_output_folder(args.cache, "--cache")
+    _distributed(args)
+    import jax
+
+    if args.devices is not None and args.devices > len(jax.local_devices()):
+        raise ValueError(f"--devices {args.devices}: this process has {len(jax.local_devices())} local device(s)")
     t0 = time.perf_counter()
     chunks = _chunks_folder(args.out)
-    # A generator: each shape is prepared as it is loaded, and its full-size copy dropped.
     gh = {} if args.kind != "gh" else {"distance": args.distance, "lower_bounds": args.lower_bounds, **({"p": args.p} if args.p is not None else {})}
-    D = gj.pairwise_distances(
-        _loaded(paths, args), kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size,
-        threads=args.threads, loss=None if args.loss == "linf" and args.distance == "lp" else args.loss,
-        checkpoint=None if args.no_resume else chunks, **gh,
+    settings = dict(
+        kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, threads=args.threads,
+        loss=None if args.loss == "linf" and args.distance == "lp" else args.loss, block_size=args.block_size, devices=args.devices, **gh,
     )  # fmt: skip
+    with _prepared(paths, args, args.n_samples if args.kind != "cf" else max(args.n_samples, 100)) as shapes:
+        if args.estimate:
+            _print_estimate(gj.pairwise.estimate(shapes, **settings))
+            return 0
+        D = gj.pairwise_distances(shapes, checkpoint=None if args.no_resume else chunks, **settings)
+    if jax.process_index() != 0:  # every process has the matrix; the first writes it
+        return 0
     names = [os.path.basename(p) for p in paths]
     if args.lower_bounds:
         D, L = D
@@ -562,7 +622,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="solve every pair (by default finished chunks are kept in .D.npy.chunks/ beside --out until the matrix is written, "
         "and a rerun of an interrupted command continues from them)",
     )  # fmt: skip
-    p.add_argument("--threads", type=_integer(1), default=None, help="chunks solved at once (default: 2 on a multi-core CPU, else 1)")
+    p.add_argument("--threads", type=_integer(1), default=None, help="chunks solved at once (default: 2 on a multi-core CPU with one device, else 1)")
+    p.add_argument("--cache", metavar="DIR", default=None, help="prepared-shape cache (default: $GMDS_JAX_SHAPE_CACHE, else ~/.cache/gmds_jax/shapes)")
+    p.add_argument("--no-cache", action="store_true", help="keep no prepared shapes after the run")
+    p.add_argument("--block-size", type=_integer(2), default=None, help="shapes per block in memory (default: as many as fit 2 GiB)")
+    p.add_argument("--devices", type=_integer(1), default=None, help="local devices that share each chunk (default: all)")
+    p.add_argument("--estimate", action="store_true", help="prepare the shapes, time one chunk, print the expected time and memory (JSON) and stop")
+    p.add_argument("--coordinator", metavar="HOST:PORT", default=None, help="several processes: the coordinator's address (jax.distributed), or auto")
+    p.add_argument("--num-processes", type=_integer(1), default=None, help="with --coordinator: how many processes take part")
+    p.add_argument("--process-id", type=_integer(0), default=None, help="with --coordinator: this process's rank (0 writes the outputs)")
     _add_mesh_options(p)
     _add_gh_options(p)
     p.set_defaults(func=_cmd_matrix)

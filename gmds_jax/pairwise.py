@@ -10,6 +10,7 @@ upper triangle of pairs is solved in vmapped chunks, each pair in the same canon
 from __future__ import annotations
 
 import os
+import shutil
 from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import jax
@@ -27,8 +28,9 @@ from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions, correspondence_tables, mean_distortion, solve_gh
 from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
+from .store import PreparedShapes, load_prepared, save_prepared
 
-__all__ = ["pairwise_distances", "prepare_shapes", "NORMALIZATIONS"]
+__all__ = ["pairwise_distances", "prepare_shapes", "estimate", "matrix_plan", "auto_block_size", "padded_bytes", "NORMALIZATIONS"]
 
 NORMALIZATIONS = ("area", "none")
 KINDS = ("gh", "cf", "partial")
@@ -51,8 +53,7 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
     return out
 
 
-@jit(static_argnames=("opts", "popts", "values"), exported=True)
-def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None, values=("linf",)):
+def _chunk_values(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None, values=("linf",)):
     """(n, len(values)) values of the pairs (stack_a[ia], stack_b[ib]): "linf" (d_GH), "lp"
     (``mean_distortion`` at opts.p), "lower_bound" (``gh_lower_bound``); or with ``popts`` (n, 1)
     the Salukwadze distance of the frontier at ``lambdas``."""
@@ -75,6 +76,9 @@ def _gh_chunk(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, pop
     return jax.vmap(one)(ia, ib)
 
 
+_gh_chunk = jit(_chunk_values, static_argnames=("opts", "popts", "values"), exported=True)
+
+
 @jit
 def _cf_chunk(forms, ia, ib):
     return jax.vmap(lambda i, j: rigid_hausdorff(forms[i], forms[j]))(ia, ib)
@@ -91,32 +95,141 @@ def _chunks(ia, ib, size):
         yield k, n, a, b
 
 
-def _group_stacks(prepared: list, spread: float = 1.5, *, release: bool = False):
-    """Stacks of shapes padded to shared sizes: shapes whose bucketed vertex counts lie within
-    ``spread`` of the smallest in their group share the group's largest sizes (one compile per
-    pair of groups; a folder meshed at one ``n_vertices`` is a single group).  Returns
-    {group: stacked ``Sampled``}, each shape's group (K,) and its position in its stack (K,).
-    With ``release`` the list's entries are dropped as they are copied (``stack_padded``)."""
-    sizes = np.array([[bucket_size(x.vertices.shape[0], VERTEX_BUCKET), bucket_size(x.faces.shape[0], FACE_BUCKET)] for x in prepared])
-    width = bucket_size(max(x.fan.shape[1] for x in prepared), FAN_BUCKET)
-    order = np.argsort(sizes[:, 0], kind="stable")
-    group, position = np.zeros(len(prepared), int), np.zeros(len(prepared), int)
+def _groups(sizes: np.ndarray, spread: float = 1.5):
+    """Shapes grouped by size: shapes whose bucketed vertex counts lie within ``spread`` of the
+    smallest in their group share the group's largest sizes (one compile per pair of groups;
+    a folder meshed at one ``n_vertices`` is a single group).  ``sizes``: (K, 3) vertex, face
+    and fan counts.  Returns each shape's group (K,) and {group: (V, F, W) padded sizes}."""
+    buckets = np.array([[bucket_size(v, VERTEX_BUCKET), bucket_size(f, FACE_BUCKET)] for v, f, _ in sizes])
+    width = bucket_size(int(np.max(sizes[:, 2])), FAN_BUCKET)
+    order = np.argsort(buckets[:, 0], kind="stable")
+    group = np.zeros(len(sizes), int)
     n_groups, first = 0, None  # ``first``: the smallest shape of the current group
     for k in order:
-        if first is None or sizes[k, 0] > spread * sizes[first, 0]:
+        if first is None or buckets[k, 0] > spread * buckets[first, 0]:
             n_groups, first = n_groups + 1, k
         group[k] = n_groups - 1
-    stacks = {}
-    for g in np.unique(group):
+    padded = {g: (*(int(s) for s in buckets[group == g].max(0)), width) for g in range(n_groups)}
+    return group, padded
+
+
+def _sizes_of(x: Sampled) -> tuple[int, int, int]:
+    return x.vertices.shape[0], x.faces.shape[0], x.fan.shape[1]
+
+
+def _group_stacks(prepared: list, spread: float = 1.5, *, release: bool = False):
+    """All of ``prepared`` stacked by ``_groups``: {group: stacked ``Sampled``}, each shape's
+    group (K,) and its position in its stack (K,).  With ``release`` the list's entries are
+    dropped as they are copied (``stack_padded``)."""
+    group, padded = _groups(np.array([_sizes_of(x) for x in prepared]), spread)
+    position, stacks = np.zeros(len(prepared), int), {}
+    for g, size in padded.items():
         members = np.flatnonzero(group == g)
         position[members] = np.arange(len(members))
-        V, F = sizes[members].max(0)
         chosen = [prepared[k] for k in members]
         if release:
             for k in members:
                 prepared[k] = None
-        stacks[g] = stack_padded(chosen, int(V), int(F), width, release=release)
+        stacks[g] = stack_padded(chosen, *size, release=release)
     return stacks, group, position
+
+
+def padded_bytes(size: tuple[int, int, int], n_samples: int, dtype=np.float32) -> int:
+    """Bytes of one prepared shape padded to ``size`` = (V, F, W) with N = ``n_samples``: the
+    memory a shape in flight takes (about 4·V² for the geodesics in float32)."""
+    V, F, W = size
+    item, N = np.dtype(dtype).itemsize, n_samples
+    return item * (V * V + V * N + 3 * N * V + 3 * V + N) + 4 * (6 * F + V * W + N) + V
+
+
+def _replicated(tree, devices: tuple):
+    """``tree`` replicated over a ``jax.sharding.Mesh`` of ``devices`` (axis "pairs"): one
+    {device: copy} view per leaf, each a device-local array."""
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    replicated = jax.device_put(tree, NamedSharding(Mesh(np.array(devices), ("pairs",)), P()))
+    return {d: jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == d), replicated) for d in devices}
+
+
+def _split_chunk(devices: tuple, stacks: dict, ga, gb, a, b, lambdas, opts, popts, values) -> np.ndarray:
+    """One chunk's pairs split evenly over ``devices`` (the pair axis of the mesh): every
+    device runs the one-device program on its share (dispatched asynchronously, so the devices
+    work at once), so each pair's value is the one-device value, bit for bit."""
+    share = len(a) // len(devices)
+    outs = []
+    for k, d in enumerate(devices):
+        part = slice(k * share, (k + 1) * share)
+        ia, ib, lam = jax.device_put((a[part], b[part], lambdas), d)
+        outs.append(_gh_chunk(stacks[ga][d], stacks[gb][d], ia, ib, opts, popts, lam, values))
+    return np.concatenate([np.asarray(o) for o in outs])
+
+
+class _Spill:
+    """Prepared shapes written to a temporary folder as they arrive (``store.save_prepared``)
+    and read back by index: a list or iterator of shapes streamed in blocks."""
+
+    def __init__(self, prepared_iter, folder: str):
+        self.folder, self.infos = folder, []
+        for k, x in enumerate(prepared_iter):
+            save_prepared(self._path(k), x)
+            self.infos.append(dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1]))
+
+    def _path(self, k):
+        return os.path.join(self.folder, f"{k:07d}.npz")
+
+    def __len__(self):
+        return len(self.infos)
+
+    def __getitem__(self, k):
+        loaded = load_prepared(self._path(k))
+        if loaded is None:
+            raise OSError(f"a spilled shape in {self.folder} did not read back")
+        return loaded[0]
+
+    def info(self, k):
+        return self.infos[k]
+
+
+def _blocks(group: np.ndarray, block_size: int | None) -> np.ndarray:
+    """(K,) block of each shape: shapes in (group, index) order cut into ``block_size``
+    pieces (one block when None), so that a block holds few groups."""
+    K = len(group)
+    block = np.zeros(K, int)
+    if block_size is not None and block_size < K:
+        order = np.lexsort((np.arange(K), group))
+        block[order] = np.arange(K) // block_size
+    return block
+
+
+def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 2.0) -> int | None:
+    """Shapes per block so that two blocks of shapes (those of the block pair in flight, and
+    their stacked copies built one shape at a time) fit in ``memory`` GiB; None (one block)
+    when all of them do."""
+    fit = int(memory * 2**30 // max(2 * shape_bytes, 1))
+    return None if fit >= n_shapes else max(fit, 2)
+
+
+def matrix_plan(infos: list[dict], n_samples: int, block_size: int | None, batch_size: int, devices: int = 1) -> dict:
+    """What a matrix over shapes with ``infos`` (``PreparedShapes.info``) will hold: pairs,
+    groups, blocks and block pairs, and the memory model (bytes per shape in flight, shapes in
+    flight at most, bytes of the largest block pair's stacks)."""
+    sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+    group, padded = _groups(sizes)
+    block = _blocks(group, block_size)
+    shape_bytes = np.array([padded_bytes(padded[g], n_samples) for g in group])
+    in_flight = 0
+    n_blocks = int(block.max()) + 1
+    for b1 in range(n_blocks):
+        for b2 in range(b1, n_blocks):
+            in_flight = max(in_flight, int(shape_bytes[(block == b1) | (block == b2)].sum()))
+    K = len(infos)
+    return {
+        "shapes": K, "pairs": K * (K - 1) // 2, "groups": len(padded), "padded_sizes": [list(padded[g]) for g in sorted(padded)],
+        "block_size": block_size, "blocks": n_blocks, "block_pairs": n_blocks * (n_blocks + 1) // 2,
+        "bytes_per_shape": int(shape_bytes.max()), "shapes_in_flight": int(min(K, 2 * (block_size or K))),
+        "bytes_in_flight": in_flight, "batch_size": batch_size, "devices": devices,
+    }  # fmt: skip
 
 
 def pairwise_distances(
@@ -132,27 +245,40 @@ def pairwise_distances(
     distance: str | None = None,
     lower_bounds: bool = False,
     checkpoint: str | os.PathLike | None = None,
+    block_size: int | None = None,
+    devices=None,
     **options,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """(K, K) symmetric matrix of distances between ``shapes`` (zero diagonal).
 
     Args:
       shapes: ``Shape``s (or ``Sampled``), any sizes; a list, or any iterable (read once, one
-        shape at a time: a generator that loads them keeps only the prepared copies in memory).
+        shape at a time: a generator that loads them keeps only the prepared copies in memory);
+        or a ``gmds_jax.PreparedShapes`` (a folder's files through the prepared-shape cache),
+        which is read block by block: memory holds only the shapes of the block pair in flight.
       kind: "gh" (Gromov-Hausdorff by GMDS), "cf" (canonical forms) or "partial" (the
         Salukwadze distance of ``partial_similarity``, dimensionless; not a metric).
       normalize: "area" (default) rescales every shape to unit area first, so that shapes from
         images of different resolutions compare; "none" keeps the input units.
       batch_size: pairs per vmapped chunk (memory grows with it: two V×V matrices per pair).
-      threads: chunks solved at once from host threads (default: 2 on a CPU with at least
-        two cores, else 1).  XLA runs most of GMDS's small operations on one core, so two
-        chunks at a time use a second core (about 1.3× the pairs per second on 2 cores);
-        memory grows with it.
-      progress: show a tqdm progress bar.
+      threads: chunks solved at once from host threads (default: 2 on a single CPU device
+        with at least two cores, else 1).  XLA runs most of GMDS's small operations on one
+        core, so two chunks at a time use a second core (about 1.3× the pairs per second on 2
+        cores); memory grows with it.
+      progress: show a tqdm progress bar (pairs/s and the time left).
       checkpoint: a folder where each chunk of pairs is stored as it finishes; a rerun with the
         same shapes and options reads the stored chunks back instead of solving them (the
         matrix equals an uninterrupted run's exactly).  The caller removes it when done
         (``gmds-jax matrix`` does, after writing the matrix).
+      block_size: shapes per block (gh and partial): the pairs are solved one pair of blocks
+        at a time, with only those shapes in memory.  Default: for ``PreparedShapes``, as many
+        as fit 2 GiB (``auto_block_size``); for other inputs all shapes in one block (given a
+        size, they are first written to a temporary folder).  The values do not depend on it.
+      devices: the devices a chunk's pairs are split over (``jax.sharding.Mesh`` over the pair
+        axis): default every local device (``jax.local_devices()``); a number takes the first
+        that many.  In a multi-process run (``jax.distributed.initialize``) each process solves
+        every ``jax.process_count()``-th chunk on its own devices and the values are gathered
+        through JAX, so every process returns the whole matrix.
       distance: for kind="gh", the value of each pair: "linf" (½ max distortion, the paper's
         d_GH estimate) or "lp" (``GHResult.lp_distance``, the measure-weighted L_p mean at
         ``p``, default 2).  The maps are optimised for it: by default loss "lp" with that p for
@@ -165,8 +291,20 @@ def pairwise_distances(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     batch_size = positive_int(batch_size, "batch_size")
+    if block_size is not None:
+        block_size = positive_int(block_size, "block_size", 2)
+    local = jax.local_devices()
+    if devices is None:
+        devices = local
+    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}: this process has {len(local)} local device(s)")
+        devices = local[: int(devices)]
+    devices = tuple(devices)
+    if not devices:
+        raise ValueError("devices is empty")
     if threads is None:
-        threads = 2 if jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+        threads = 2 if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
     threads = positive_int(threads, "threads")
     lambdas, popts = None, None
     if kind == "partial":
@@ -188,19 +326,53 @@ def pairwise_distances(
         options["p"] = 2.0
     values = (distance, "lower_bound") if lower_bounds else (distance,)
     opts = gmds_options(loss, **options) if kind != "cf" else None
-    # The input is read once: an iterator of shapes (as the command line passes) is prepared
-    # one shape at a time, and only the prepared copies stay in memory.
+    n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
     if hasattr(shapes, "__len__") and len(shapes) < 2:  # before any work (iterators: after reading)
         raise ValueError(f"need at least two shapes, got {len(shapes)}")
-    prepared = prepare_shapes(shapes, n_samples if kind != "cf" else max(n_samples, 100), normalize)
-    del shapes
-    K = len(prepared)
-    if K < 2:
-        raise ValueError(f"need at least two shapes, got {K}")
-    check_dtypes(*prepared)
+    spill = None
+    try:
+        if isinstance(shapes, PreparedShapes) and kind != "cf":
+            if shapes.n_samples != n_prepared or shapes.normalize != normalize:
+                raise ValueError(
+                    f"the PreparedShapes have n_samples={shapes.n_samples}, normalize={shapes.normalize!r}; "
+                    f"this matrix needs n_samples={n_prepared}, normalize={normalize!r}"
+                )
+            source, infos = shapes, [shapes.info(k) for k in range(len(shapes))]
+            if block_size is None:
+                sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+                _, padded = _groups(sizes)
+                block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
+        elif block_size is not None and kind != "cf":  # streamed: written to disk as prepared
+            import tempfile
+
+            spill = tempfile.mkdtemp(prefix="gmds_jax_spill_")
+            source = _Spill((prepare_shapes([x], n_prepared, normalize)[0] for x in shapes), spill)
+            infos = [source.info(k) for k in range(len(source))]
+        else:
+            source = prepare_shapes(shapes, n_prepared, normalize)  # the input is read once
+            infos = None
+        del shapes
+        K = len(source)
+        if K < 2:
+            raise ValueError(f"need at least two shapes, got {K}")
+        if infos is None:
+            check_dtypes(*source)
+            infos = [dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1]) for x in source]
+            block_size = None  # in memory: one block
+        dtype = np.asarray(source[0].geodesics).dtype
+        return _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, progress, checkpoint, block_size, devices, opts, popts, lambdas, values, dtype)
+    finally:
+        if spill is not None:
+            shutil.rmtree(spill, ignore_errors=True)
+
+
+def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, progress, checkpoint, block_size, devices, opts, popts, lambdas, values, dtype):
+    """``pairwise_distances`` on checked arguments and a random-access ``source`` of prepared
+    shapes (a list in memory, or a store read block by block)."""
+    K = len(source)
     if lambdas is not None:
-        lambdas = jax.device_put(np.asarray(lambdas, prepared[0].geodesics.dtype))
-    keys = [fingerprint(x) for x in prepared]
+        lambdas = jax.device_put(np.asarray(lambdas, dtype))
+    keys = [i["fingerprint"] for i in infos]
     i_up, j_up = np.triu_indices(K, 1)
     # Canonical order: the first of each pair has the smaller key (as in gromov_hausdorff).
     first = np.where([keys[i] <= keys[j] for i, j in zip(i_up, j_up)], i_up, j_up)
@@ -209,8 +381,8 @@ def pairwise_distances(
     store = None
     if checkpoint is not None:
         lam = None if lambdas is None else np.asarray(lambdas).tolist()
-        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, opts, popts, lam, keys, values)
-    bar = tqdm(total=len(first), desc=f"pairwise {kind}", unit="pair", disable=not progress)
+        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, block_size, opts, popts, lam, keys, values)
+    rank, n_processes = jax.process_index(), jax.process_count()
 
     def finished(index, rows, cols, values):
         D[rows, cols] = values
@@ -226,43 +398,133 @@ def pairwise_distances(
             bar.update(len(rows))
         return values is not None
 
-    try:  # the bar is closed (its line ended) before an error propagates
-        if kind == "cf":
-            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
+    if kind == "cf":
+        bar = tqdm(total=len(first), desc="pairwise cf", unit="pair", disable=not progress)
+        try:
+            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source])
             for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64))):
                 rows, cols = first[k : k + n], second[k : k + n]
-                if not resumed(index, rows, cols):
+                if index % n_processes == rank and not resumed(index, rows, cols):
                     finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n, None])
-        else:
-            stacks, group, position = _group_stacks(prepared, release=True)  # frees the prepared copies
-            jobs = []  # (compiled shape, rows, columns, stack a, stack b, indices a, indices b) per chunk
-            for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first, second)}):
-                sel = (group[first] == ga) & (group[second] == gb)
-                src_a, src_b = first[sel], second[sel]
-                # No bigger chunks than there are pairs (small jobs compute no padding pairs).
-                for k, n, a, b in _chunks(position[src_a], position[src_b], min(batch_size, len(src_a))):
-                    jobs.append(((ga, gb, len(a)), src_a[k : k + n], src_b[k : k + n], stacks[ga], stacks[gb], a, b))
+        finally:
+            bar.close()
+        return _gathered(D, dtype)[..., 0]
+    sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+    group, padded = _groups(sizes)
+    block = _blocks(group, block_size)
+    pair_blocks = np.stack([np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1)
+    width = len(devices)
+    jobs = []  # (block pair, compiled shape, rows, columns, groups a and b) per chunk, in a fixed order
+    for b1, b2 in sorted({tuple(p) for p in pair_blocks.tolist()}):
+        in_blocks = (pair_blocks[:, 0] == b1) & (pair_blocks[:, 1] == b2)
+        for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first[in_blocks], second[in_blocks])}):
+            sel = in_blocks & (group[first] == ga) & (group[second] == gb)
+            rows, cols = first[sel], second[sel]
+            # No bigger chunks than there are pairs (small jobs compute no padding pairs); a
+            # multiple of the devices, which share each chunk.
+            size = -(-min(batch_size, len(rows)) // width) * width
+            for k in range(0, len(rows), size):
+                jobs.append(((b1, b2), (ga, gb, size), rows[k : k + size], cols[k : k + size], ga, gb))
+    mine = [index for index in range(len(jobs)) if index % n_processes == rank]
+    bar = tqdm(total=sum(len(jobs[i][2]) for i in mine), desc=f"pairwise {kind}", unit="pair", disable=not progress)
+    try:  # the bar is closed (its line ended) before an error propagates
+        todo = [index for index in mine if not resumed(index, jobs[index][2], jobs[index][3])]
+        compiled = set()
+        for block_pair in sorted({jobs[i][0] for i in todo}):
+            batch = [i for i in todo if jobs[i][0] == block_pair]
+            members = np.flatnonzero(np.isin(block, block_pair))
+            stacks, position = {}, np.zeros(K, int)
+            for g in sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch}):
+                chosen = members[group[members] == g]
+                position[chosen] = np.arange(len(chosen))
+                shapes = [source[k] for k in chosen]
+                if isinstance(source, list) and block_size is None:
+                    for k in chosen:  # one block: the prepared copies are no longer needed
+                        source[k] = None
+                stacks[g] = stack_padded(shapes, *padded[g], release=True)
+            if width > 1:
+                stacks = {g: _replicated(s, devices) for g, s in stacks.items()}
 
             def solve(index):
-                _, rows, cols, stack_a, stack_b, a, b = jobs[index]
-                return index, rows, cols, np.asarray(_gh_chunk(stack_a, stack_b, a, b, opts, popts, lambdas, values))[: len(rows)]
+                _, (_, _, size), rows, cols, ga, gb = jobs[index]
+                a, b = position[rows], position[cols]
+                if len(a) < size:  # padded (by repeating the last pair) to the compiled size
+                    a, b = np.concatenate([a, np.full(size - len(a), a[-1])]), np.concatenate([b, np.full(size - len(b), b[-1])])
+                if width > 1:
+                    out = _split_chunk(devices, stacks, ga, gb, a, b, lambdas, opts, popts, values)
+                else:
+                    out = _gh_chunk(stacks[ga], stacks[gb], a, b, opts, popts, lambdas, values)
+                return index, rows, cols, np.asarray(out)[: len(rows)]
 
-            compiled = set()
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 futures = []
-                for index, job in enumerate(jobs):
-                    if resumed(index, job[1], job[2]):
-                        continue
-                    if job[0] in compiled:
+                for index in batch:
+                    if jobs[index][1] in compiled:
                         futures.append(pool.submit(solve, index))
                     else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
                         finished(*solve(index))
-                        compiled.add(job[0])
+                        compiled.add(jobs[index][1])
                 for future in as_completed(futures):  # results are written (and stored) here, in one thread
                     finished(*future.result())
+            del stacks
     finally:
         bar.close()
-    D = np.maximum(D, D.transpose(1, 0, 2))  # one triangle is filled: mirror it (exactly symmetric)
+    D = _gathered(D, dtype)
     if not np.all(np.isfinite(D)):
         raise FloatingPointError("non-finite distances; check the shapes' geodesic matrices")
-    return (D[..., 0], D[..., 1]) if lower_bounds else D[..., 0]
+    return (D[..., 0], D[..., 1]) if len(values) == 2 else D[..., 0]
+
+
+def _gathered(D: np.ndarray, dtype) -> np.ndarray:
+    """The filled triangle mirrored (exactly symmetric); in a multi-process run, first summed
+    over the processes through JAX (each pair was filled by exactly one, the others hold 0)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        D = np.sum(np.asarray(multihost_utils.process_allgather(D.astype(dtype))), axis=0).astype(np.float64)
+    return np.maximum(D, D.transpose(1, 0, 2))
+
+
+def estimate(shapes, *, n_samples: int = 50, batch_size: int = 16, threads: int | None = None, block_size: int | None = None, devices=None, **settings) -> dict:
+    """The plan of ``pairwise_distances(shapes, ...)`` with the same arguments, and its
+    expected time and peak memory, from a timed run over a few of the shapes.
+
+    ``shapes``: a ``PreparedShapes``.  A matrix over ~13 evenly spread shapes (enough pairs for
+    two chunks per thread) is solved twice: the first run compiles (seconds, or nothing with
+    the compilation cache warm), the second is timed.  Returns ``matrix_plan``'s keys and
+    pairs_per_s, expected_s (pairs / pairs_per_s; an ETA, not a bound), compile_s, and the
+    memory model: peak_rss_calibration (bytes), expected_peak_rss (the calibration's peak less
+    its own shapes, plus the shapes in flight of the whole matrix)."""
+    import resource
+    import time
+
+    if not isinstance(shapes, PreparedShapes):
+        raise TypeError(f"estimate takes a PreparedShapes, got {type(shapes).__name__}")
+    kind = settings.get("kind", "gh")
+    n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
+    infos = [shapes.info(k) for k in range(len(shapes))]
+    if block_size is None and kind != "cf":
+        _, padded = _groups(np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos]))
+        block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
+    width = len(jax.local_devices()) if devices is None else (devices if isinstance(devices, int) else len(devices))
+    plan = matrix_plan(infos, n_prepared, block_size, batch_size, width)
+    workers = threads or (2 if width == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1)
+    m = min(len(shapes), int(np.ceil(np.sqrt(4 * batch_size * workers * width))) + 1)
+    chosen = np.unique(np.linspace(0, len(shapes) - 1, m).round().astype(int))
+    sample = [shapes[int(k)] for k in chosen]
+    run = dict(settings, n_samples=n_samples, batch_size=batch_size, threads=threads, devices=devices, progress=False)
+    t0 = time.perf_counter()
+    pairwise_distances(list(sample), **run)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pairwise_distances(list(sample), **run)
+    seconds = time.perf_counter() - t0
+    pairs = len(chosen) * (len(chosen) - 1) // 2
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
+    own = sum(padded_bytes((i["n_vertices"], i["n_faces"], i["fan_width"]), n_prepared) for i in (infos[k] for k in chosen))
+    rate = pairs / seconds
+    plan.update(
+        calibration_shapes=len(chosen), calibration_pairs=pairs, pairs_per_s=rate, expected_s=plan["pairs"] / rate / jax.process_count(),
+        compile_s=max(compile_s - seconds, 0.0), peak_rss_calibration=peak, expected_peak_rss=int(peak - own + plan["bytes_in_flight"]),
+    )  # fmt: skip
+    return plan

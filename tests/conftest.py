@@ -5,17 +5,20 @@ import pytest
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _mesh_cache_in_a_temporary_folder(tmp_path_factory):
-    """Tests store meshes in their own folder, not the user's cache."""
+def _caches_in_temporary_folders(tmp_path_factory):
+    """Tests store meshes and prepared shapes in their own folders, not the user's cache."""
+    from gmds_jax import store
     from gmds_jax.preprocess import mesh_cache
 
-    previous = os.environ.get(mesh_cache.ENV)
+    previous = {env: os.environ.get(env) for env in (mesh_cache.ENV, store.ENV)}
     os.environ[mesh_cache.ENV] = str(tmp_path_factory.mktemp("meshes"))
+    os.environ[store.ENV] = str(tmp_path_factory.mktemp("shapes"))
     yield
-    if previous is None:
-        os.environ.pop(mesh_cache.ENV, None)
-    else:
-        os.environ[mesh_cache.ENV] = previous
+    for env, value in previous.items():
+        if value is None:
+            os.environ.pop(env, None)
+        else:
+            os.environ[env] = value
 
 
 def regular_polygon(n: int, radius: float = 1.0, center=(0.0, 0.0), phase: float = 0.0) -> np.ndarray:

@@ -1,0 +1,276 @@
+"""Prepared shapes on disk: a content-addressed cache of meshes, geodesics and samples, and
+the lazy sequence of a folder's shapes that ``gmds-jax matrix`` streams from.
+
+A prepared shape (``Sampled``: mesh, V×V geodesics, samples, balls; ~4 MB at 1000 vertices,
+float32) takes ~0.3 s to make from an image file (reading, tracing, meshing, exact geodesics,
+sampling) and ~3 ms to read back.  ``PreparedShapes(paths, ...)`` prepares each file once
+and stores it under a key of everything that changes it: the SHA-256 of the file's bytes, the
+loading options, ``n_samples``, the normalisation and a hash of the code that prepares
+shapes (``preprocess``, ``geometry``, ``problems``, this module).  An
+edited image, other options or another library version prepare anew; two files with the same
+bytes share an entry.
+
+* ``cache=None`` (default): ``GMDS_JAX_SHAPE_CACHE=/some/dir`` if set (``off`` switches it off),
+  else ``$XDG_CACHE_HOME/gmds_jax/shapes`` (default ``~/.cache/gmds_jax/shapes``);
+* ``cache="/some/dir"``: that folder;
+* ``cache=False``: nothing kept after the run (entries go to a temporary folder that
+  ``close()`` removes, so a streamed matrix still reads each shape back instead of meshing it
+  once per block).
+
+Entries are written completely or not at all (a temporary file renamed into place), so two
+processes filling the cache at once each write whole entries and the last rename wins.  An
+entry is used only if it reads back whole (the zip CRC of every array), has every field with
+consistent shapes and finite geodesics, and its stored fingerprint equals the one recomputed
+from its arrays; otherwise it is prepared and written again.  Disk: about 4·V² bytes per shape
+(4 GB for 1,000 shapes of 1,000 vertices).
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import dataclasses
+import functools
+import hashlib
+import os
+import shutil
+import tempfile
+import warnings
+
+import numpy as np
+
+from ._cache import is_off, user_cache_dir
+from ._files import atomic_path, source_digest
+from .distances import fingerprint
+from .problems import Sampled, sampled
+
+__all__ = ["ENV", "PreparedShapes", "shape_cache_dir", "save_prepared", "load_prepared"]
+
+ENV = "GMDS_JAX_SHAPE_CACHE"
+FIELDS = tuple(f.name for f in dataclasses.fields(Sampled))
+NORMALIZATIONS = ("area", "none")
+_INFO = ("fingerprint", "n_vertices", "n_faces", "fan_width")
+
+
+def shape_cache_dir(cache=None) -> str | None:
+    """The cache folder for ``cache`` (see the module docstring); None when off."""
+    if cache is False:
+        return None
+    if cache is not None and cache is not True:
+        return os.path.abspath(os.path.expanduser(os.fspath(cache)))
+    setting = os.environ.get(ENV, "").strip()
+    if is_off(setting):
+        return None
+    return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir("shapes")
+
+
+def save_prepared(path: str, x: Sampled, warned=()) -> None:
+    """``x`` (and the messages of ``warned``: (category name, message) pairs) written to the
+    ``.npz`` file ``path`` atomically."""
+    arrays = {name: np.asarray(getattr(x, name)) for name in FIELDS}
+    V, F, W = arrays["vertices"].shape[0], arrays["faces"].shape[0], arrays["fan"].shape[1]
+    info = dict(fingerprint=np.array(fingerprint(x)), n_vertices=V, n_faces=F, fan_width=W)
+    categories = np.array([c for c, _ in warned], dtype=str)
+    messages = np.array([m for _, m in warned], dtype=str)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays, **info, warning_categories=categories, warnings=messages)
+
+
+def load_prepared(path: str):
+    """(``Sampled`` of numpy arrays, warnings) from ``save_prepared``'s file, or None when it
+    is absent, unreadable, incomplete or inconsistent (never a damaged shape)."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            arrays = {name: z[name] for name in FIELDS}  # reading a member checks its CRC
+            stored = str(z["fingerprint"])
+            warned = list(zip(z["warning_categories"].tolist(), z["warnings"].tolist()))
+    except Exception:  # absent, truncated, garbage, another format
+        return None
+    try:
+        x = Sampled(**arrays)
+        V, N = x.vertices.shape[0], x.samples.shape[0]
+        consistent = (
+            x.geodesics.shape == (V, V) and x.to_samples.shape == (V, N) and x.ball_distances.shape == (N, V)
+            and x.areas.shape == x.valid.shape == (V,) and x.measure.shape == (N,) and bool(np.all(np.isfinite(x.geodesics)))
+        )  # fmt: skip
+        if not consistent or fingerprint(x) != stored:
+            return None
+    except Exception:
+        return None
+    return x, warned
+
+
+def load_info(path: str) -> dict | None:
+    """The fingerprint and sizes of a stored shape (read without its arrays), or None."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            return {k: (str(z[k]) if k == "fingerprint" else int(z[k])) for k in _INFO}
+    except Exception:
+        return None
+
+
+@functools.cache
+def _preparation_digest() -> str:
+    """Hash of the code that makes a prepared shape (loading, meshing, geodesics, sampling and
+    this file's format) and the JAX and numpy versions: entries outlive unrelated edits."""
+    import jax
+
+    root = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256(f"jax {jax.__version__} numpy {np.__version__}".encode())
+    for folder in ("preprocess", "geometry"):
+        h.update(source_digest(os.path.join(root, folder)).encode())
+    for name in ("problems.py", "store.py", "_checks.py"):
+        with open(os.path.join(root, name), "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()
+
+
+def _file_digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _warning_category(name: str) -> type[Warning]:
+    import builtins
+
+    category = getattr(builtins, name, None)
+    return category if isinstance(category, type) and issubclass(category, Warning) else UserWarning
+
+
+class PreparedShapes(collections.abc.Sequence):
+    """The image files ``paths`` as prepared shapes (``Sampled``, numpy arrays), each
+    prepared on first use and read back from the cache afterwards.
+
+    Args:
+      paths: image files (any format ``load_shape`` reads).
+      n_samples: farthest-point samples per shape.
+      normalize: "area" (default) rescales each shape to unit area, "none" keeps pixels.
+      cache: None (the per-user folder, or ``GMDS_JAX_SHAPE_CACHE``), a folder, or False
+        (a temporary folder removed by ``close()``).
+      **load_options: passed to ``load_shape`` (n_vertices, threshold, foreground,
+        geodesic_method, ...); plain values (they are part of the key).
+
+    ``shapes[k]`` is a ``Sampled`` whose arrays live in host memory; ``shapes.info(k)`` its
+    fingerprint and sizes without reading the geodesics.  Errors name the file.  Use as a
+    context manager (or call ``close()``) to remove a temporary folder.
+    """
+
+    def __init__(self, paths, *, n_samples: int = 50, normalize: str = "area", cache=None, **load_options):
+        from ._checks import positive_int
+
+        if normalize not in NORMALIZATIONS:
+            raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {normalize!r}")
+        self.paths = [os.fspath(p) for p in paths]
+        self.n_samples = positive_int(n_samples, "n_samples", 3)
+        self.normalize = normalize
+        self.load_options = dict(load_options)
+        folder = shape_cache_dir(cache)
+        self._temporary = None
+        if folder is not None:
+            try:
+                os.makedirs(folder, exist_ok=True)
+            except OSError as err:
+                warnings.warn(f"gmds_jax: shape cache disabled, cannot create {folder}: {err.strerror}", stacklevel=2)
+                folder = None
+        if folder is None:
+            self._temporary = tempfile.mkdtemp(prefix="gmds_jax_shapes_")
+            folder = self._temporary
+        self.folder = folder
+        self._keys: dict[int, str] = {}
+        self._warned: set[int] = set()  # shapes whose warnings were already shown
+        self.prepared = 0  # shapes prepared (not read back) by this object
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __repr__(self) -> str:
+        return f"PreparedShapes({len(self)} files, n_samples={self.n_samples}, normalize={self.normalize!r}, cache={self.folder!r})"
+
+    def _entry(self, k: int) -> str:
+        if k not in self._keys:
+            h = hashlib.sha256(_file_digest(self.paths[k]).encode())
+            h.update(repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode())
+            h.update(_preparation_digest().encode())
+            self._keys[k] = h.hexdigest()
+        return os.path.join(self.folder, self._keys[k][:2], self._keys[k] + ".npz")
+
+    def _index(self, k) -> int:
+        k = int(k)
+        if not -len(self) <= k < len(self):
+            raise IndexError(f"shape {k} of {len(self)}")
+        return k % len(self)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        k = self._index(k)
+        path = self.paths[k]
+        try:
+            entry = self._entry(k)
+        except OSError as err:
+            raise ValueError(f"{path}: cannot read the file ({err.strerror})") from None
+        loaded = load_prepared(entry)
+        if loaded is None:
+            loaded = self._prepare(k, entry)
+        x, warned = loaded
+        if k not in self._warned:
+            self._warned.add(k)
+            for category, message in warned:
+                warnings.warn(f"{path}: {message}", _warning_category(category), stacklevel=2)
+        return x
+
+    def info(self, k) -> dict:
+        """{"fingerprint", "n_vertices", "n_faces", "fan_width"} of shape ``k`` (prepared if
+        not yet stored)."""
+        k = self._index(k)
+        try:
+            entry = self._entry(k)
+        except OSError:
+            entry = None
+        info = None if entry is None else load_info(entry)
+        if info is None:
+            x = self[k]
+            info = dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1])
+        return info
+
+    def _prepare(self, k: int, entry: str):
+        from .preprocess import load_shape
+
+        path = self.paths[k]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                shape = load_shape(path, **self.load_options)
+                scale = 1.0 / float(np.sum(np.asarray(shape.areas))) ** 0.5 if self.normalize == "area" else None
+                x = sampled(shape, self.n_samples, scale=scale)
+            except ValueError as err:
+                raise ValueError(f"{path}: {err}") from None
+        warned = [(w.category.__name__, str(w.message)) for w in caught if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
+        x = Sampled(**{name: np.asarray(getattr(x, name)) for name in FIELDS})
+        try:
+            save_prepared(entry, x, warned)
+        except OSError as err:  # an unwritable cache costs only the caching
+            warnings.warn(f"gmds_jax: could not store a prepared shape in {self.folder}: {err}", stacklevel=3)
+        self.prepared += 1
+        return x, warned
+
+    def close(self) -> None:
+        """Remove the temporary folder (``cache=False``); the cache itself stays."""
+        if self._temporary is not None:
+            shutil.rmtree(self._temporary, ignore_errors=True)
+            self._temporary = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass

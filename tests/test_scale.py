@@ -1,0 +1,257 @@
+"""Datasets of many shapes: the prepared-shape cache, block streaming, several devices and
+several processes give the same matrix as one in-memory, one-device, one-process run."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import gmds_jax as gj
+from gmds_jax import datasets, pairwise, store
+from gmds_jax.cli import main
+
+LOAD = dict(n_vertices=150)
+SETTINGS = dict(n_samples=8, batch_size=2, threads=1, progress=False)
+MATRIX_ARGS = ["--n-vertices", "150", "--n-samples", "8", "--batch-size", "2", "--threads", "1"]
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """Five silhouettes of three classes as PNG files (black on white)."""
+    path = tmp_path_factory.mktemp("scale_shapes")
+    for k, art in enumerate(datasets.make_dataset(("star", "tongs", "human"), 2, seed=11)[:5]):
+        Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(path / f"s{k}.png")
+    return path
+
+
+def _paths(folder):
+    return gj.datasets.image_paths(folder)
+
+
+def _same(a: gj.Sampled, b: gj.Sampled) -> bool:
+    return all(np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))) for f in store.FIELDS)
+
+
+def _entries(cache):
+    return sorted(os.path.join(d, n) for d, _, names in os.walk(cache) for n in names if n.endswith(".npz"))
+
+
+def test_the_cache_prepares_each_file_once_and_never_uses_a_damaged_entry(folder, tmp_path):
+    cache = tmp_path / "cache"
+    first = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
+    reference = [first[k] for k in range(len(first))]
+    assert first.prepared == 5 and len(_entries(cache)) == 5
+    again = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
+    assert all(_same(again[k], reference[k]) for k in range(5)) and again.prepared == 0
+    # equal to preparing by hand: load_shape, unit area, sampled
+    shape = gj.load_shape(_paths(folder)[0], **LOAD)
+    assert _same(reference[0], gj.sampled(shape, 8, scale=1 / float(shape.area) ** 0.5))
+    entries = _entries(cache)
+    with open(entries[0], "r+b") as fh:  # truncated
+        fh.truncate(os.path.getsize(entries[0]) // 2)
+    with open(entries[1], "wb") as fh:  # garbage
+        fh.write(os.urandom(500))
+    raw = bytearray(Path(entries[2]).read_bytes())  # one flipped bit inside an array
+    raw[len(raw) // 3] ^= 1
+    Path(entries[2]).write_bytes(bytes(raw))
+    damaged = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
+    infos = [damaged.info(k) for k in range(5)]  # reads only the small members: a bit flip in the
+    assert damaged.prepared == 2  # geodesics is found when the arrays are read (their CRC), below
+    assert [i["fingerprint"] for i in infos] == [gj.distances.fingerprint(x) for x in reference]
+    assert all(_same(damaged[k], reference[k]) for k in range(5)) and damaged.prepared == 3
+    # other options, another sample count: other entries; the same bytes elsewhere: the same entry
+    assert gj.PreparedShapes(_paths(folder)[:1], n_samples=9, cache=cache, **LOAD)[0].n_samples == 9
+    assert len(_entries(cache)) == 6
+    copy = tmp_path / "copy.png"
+    copy.write_bytes(Path(_paths(folder)[0]).read_bytes())
+    same_bytes = gj.PreparedShapes([copy], n_samples=8, cache=cache, **LOAD)
+    assert _same(same_bytes[0], reference[0]) and same_bytes.prepared == 0
+
+
+def test_no_cache_keeps_nothing_and_errors_name_the_file(folder, tmp_path):
+    with gj.PreparedShapes(_paths(folder)[:2], n_samples=8, cache=False, **LOAD) as shapes:
+        temporary = shapes.folder
+        assert shapes[1].n_samples == 8 and os.path.isdir(temporary)
+    assert not os.path.exists(temporary)
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    with pytest.raises(ValueError, match="bad.png"):
+        gj.PreparedShapes([bad], cache=tmp_path / "c", **LOAD)[0]
+    with pytest.raises(ValueError, match="normalize"):
+        gj.PreparedShapes([bad], normalize="unit")
+
+
+def test_two_writers_filling_the_cache_at_once_get_whole_entries(folder, tmp_path):
+    cache = tmp_path / "cache"
+
+    def fill(_):
+        shapes = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
+        return [gj.distances.fingerprint(shapes[k]) for k in range(len(shapes))]
+
+    with ThreadPoolExecutor(2) as pool:
+        a, b = pool.map(fill, range(2))
+    assert a == b and len(_entries(cache)) == 5
+    assert all(store.load_prepared(e) is not None for e in _entries(cache))
+    assert not [n for d, _, names in os.walk(cache) for n in names if not n.endswith(".npz")]  # no temporary files left
+
+
+@pytest.fixture(scope="module")
+def reference(folder, tmp_path_factory):
+    """The in-memory, one-block matrix of the folder, and its prepared shapes (cached)."""
+    cache = tmp_path_factory.mktemp("ref_cache")
+    shapes = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
+    in_memory = [shapes[k] for k in range(len(shapes))]
+    return gj.pairwise_distances(in_memory, **SETTINGS), shapes
+
+
+@pytest.mark.parametrize("block_size", [2, 3])
+def test_blocks_give_the_in_memory_matrix_exactly(reference, folder, block_size):
+    D, shapes = reference
+    assert np.array_equal(gj.pairwise_distances(shapes, block_size=block_size, **SETTINGS), D)
+    loaded = [gj.load_shape(p, **LOAD) for p in _paths(folder)]  # Shapes streamed through a spill folder
+    assert np.array_equal(gj.pairwise_distances(iter(loaded), block_size=block_size, **SETTINGS), D)
+
+
+def test_the_plan_counts_blocks_and_memory(reference):
+    _, shapes = reference
+    infos = [shapes.info(k) for k in range(len(shapes))]
+    plan = pairwise.matrix_plan(infos, 8, 2, 2)
+    assert plan["pairs"] == 10 and plan["blocks"] == 3 and plan["block_pairs"] == 6 and plan["shapes_in_flight"] == 4
+    one = pairwise.padded_bytes(tuple(plan["padded_sizes"][0]), 8)
+    assert plan["bytes_in_flight"] == 4 * one and one == plan["bytes_per_shape"]
+    x = shapes[0]
+    padded = gj.problems.pad_sampled(x, *plan["padded_sizes"][0])
+    assert abs(sum(np.asarray(getattr(padded, f)).nbytes for f in store.FIELDS) - one) <= 16
+    assert pairwise.auto_block_size(1000, one, memory=one * 400 / 2**30) == 200
+    assert pairwise.auto_block_size(10, one) is None
+
+
+def test_an_interrupted_streamed_matrix_resumes_exactly(reference, tmp_path, monkeypatch):
+    D, shapes = reference
+    from gmds_jax import _checkpoint
+
+    saves, real_save = [], _checkpoint.ChunkStore.save
+
+    def interrupted(self, *args):
+        if len(saves) == 3:
+            raise KeyboardInterrupt
+        saves.append(1)
+        real_save(self, *args)
+
+    monkeypatch.setattr(_checkpoint.ChunkStore, "save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        gj.pairwise_distances(shapes, block_size=2, checkpoint=tmp_path / "chunks", **SETTINGS)
+    monkeypatch.setattr(_checkpoint.ChunkStore, "save", real_save)
+    calls, real = [], pairwise._gh_chunk
+    monkeypatch.setattr(pairwise, "_gh_chunk", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert np.array_equal(gj.pairwise_distances(shapes, block_size=2, checkpoint=tmp_path / "chunks", **SETTINGS), D)
+    assert len(calls) == 6 - 3  # 10 pairs: 6 chunks, 3 stored before the interruption
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(**extra):
+    """This process's environment (its caches included) without its XLA flags, plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    return dict(env, **extra)
+
+
+@pytest.mark.slow
+def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path):
+    D, shapes = reference
+    np.save(tmp_path / "reference.npy", D)
+    script = textwrap.dedent(
+        f"""
+        import numpy as np, jax, gmds_jax as gj
+        assert len(jax.local_devices()) == 2, jax.local_devices()
+        shapes = gj.PreparedShapes({[str(p) for p in shapes.paths]!r}, n_samples=8, cache={shapes.folder!r}, n_vertices=150)
+        D = gj.pairwise_distances(shapes, n_samples=8, batch_size=3, threads=1, progress=False)
+        one = gj.pairwise_distances(shapes, n_samples=8, batch_size=3, threads=1, progress=False, devices=1)
+        assert np.array_equal(D, one)
+        assert np.array_equal(D, np.load({str(tmp_path / "reference.npy")!r}))
+        print("equal")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"), capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "equal" in out.stdout, out.stderr[-3000:]
+
+
+@pytest.mark.slow
+def test_two_processes_on_localhost_merge_to_the_one_process_matrix(folder, tmp_path):
+    cache = tmp_path / "cache"  # cold: both processes fill it at once
+    port = _free_port()
+    argv = [sys.executable, "-m", "gmds_jax", "matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache), "--out", str(tmp_path / "D.npy")]
+    procs = [
+        subprocess.Popen([*argv, "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(rank)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for rank in (0, 1)
+    ]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outputs]
+    assert main(["matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache), "--out", str(tmp_path / "one.npy")]) == 0
+    assert np.array_equal(np.load(tmp_path / "D.npy"), np.load(tmp_path / "one.npy"))
+    assert "wrote" in outputs[0][0] and "wrote" not in outputs[1][0]  # the first process writes the outputs
+
+
+@pytest.mark.slow
+def test_a_matrix_killed_with_sigkill_resumes_to_the_same_matrix(folder, tmp_path):
+    cache = tmp_path / "cache"
+    base = [sys.executable, "-m", "gmds_jax", "matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache)]
+    assert subprocess.run([*base, "--out", str(tmp_path / "plain.npy"), "--no-resume"], env=_env(), capture_output=True, timeout=600).returncode == 0
+    out, chunks = tmp_path / "D.npy", tmp_path / ".D.npy.chunks"
+    proc = subprocess.Popen([*base, "--out", str(out), "--block-size", "2"], env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None and not (chunks.is_dir() and len(os.listdir(chunks)) >= 2):
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists(), "the run finished before it could be killed"
+    assert subprocess.run([*base, "--out", str(out), "--block-size", "2"], env=_env(), capture_output=True, timeout=600).returncode == 0
+    assert np.array_equal(np.load(out), np.load(tmp_path / "plain.npy"))
+
+
+def test_matrix_estimate_prints_the_plan_without_writing(folder, tmp_path, capsys):
+    out = tmp_path / "D.npy"
+    assert main(["matrix", str(folder), *MATRIX_ARGS, "--cache", str(tmp_path / "c"), "--out", str(out), "--estimate"]) == 0
+    text = capsys.readouterr().out
+    assert "5 shapes, 10 pairs" in text and "expected:" in text and "pairs/s" in text
+    import json
+
+    plan = json.loads(text.strip().splitlines()[-1])
+    assert plan["pairs"] == 10 and plan["pairs_per_s"] > 0 and plan["expected_peak_rss"] > plan["bytes_in_flight"]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--cache", "X", "--no-cache"], "choose one"),
+        (["--coordinator", "127.0.0.1:1"], "needs --num-processes"),
+        (["--num-processes", "2"], "go with --coordinator"),
+        (["--coordinator", "127.0.0.1:1", "--num-processes", "2", "--process-id", "2"], "must be below"),
+        (["--devices", "99"], "local device"),
+    ],
+)
+def test_matrix_refuses_bad_scale_out_options(folder, tmp_path, capsys, extra, message):
+    assert main(["matrix", str(folder), "--out", str(tmp_path / "D.npy"), *extra]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_pairwise_refuses_mismatched_prepared_shapes(reference):
+    _, shapes = reference
+    with pytest.raises(ValueError, match="n_samples=8"):
+        gj.pairwise_distances(shapes, n_samples=9, progress=False)
+    with pytest.raises(ValueError, match="local device"):
+        gj.pairwise_distances(shapes, n_samples=8, devices=5, progress=False)
