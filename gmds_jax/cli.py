@@ -567,8 +567,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gmds-jax",
         description="Non-rigid 2-D shape analysis (GMDS, Gromov-Hausdorff, partial similarity) in JAX.",
-        epilog="Caches (per user, under ~/.cache/gmds_jax): compiled solvers (GMDS_JAX_COMPILATION_CACHE=DIR or off) "
-        "and meshes of image files (GMDS_JAX_MESH_CACHE=DIR or off); a second run over the same files compiles and meshes nothing.",
+        epilog="Caches (per user, under ~/.cache/gmds_jax): compiled solvers (GMDS_JAX_COMPILATION_CACHE=DIR or off), "
+        "meshes of image files (GMDS_JAX_MESH_CACHE=DIR or off) and, for matrix, prepared shapes with their geodesics "
+        "(GMDS_JAX_SHAPE_CACHE=DIR or off, or --cache/--no-cache; ~4·V² bytes per shape); a second run over the same files "
+        "compiles, meshes and computes no geodesics.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -21,14 +21,14 @@ from tqdm.auto import tqdm
 from ._checkpoint import ChunkStore
 from ._checks import positive_int
 from ._jit import jit
-from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, fingerprint, gmds_options, partial_options
+from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, gmds_options, partial_options
 from .geometry.mesh import Shape
 from .problems import Sampled, bucket_size, select, stack_padded
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions, correspondence_tables, mean_distortion, solve_gh
 from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
-from .store import PreparedShapes, load_prepared, save_prepared
+from .store import PreparedShapes, info_of, load_prepared, save_prepared
 
 __all__ = ["pairwise_distances", "prepare_shapes", "estimate", "matrix_plan", "auto_block_size", "padded_bytes", "NORMALIZATIONS"]
 
@@ -113,15 +113,16 @@ def _groups(sizes: np.ndarray, spread: float = 1.5):
     return group, padded
 
 
-def _sizes_of(x: Sampled) -> tuple[int, int, int]:
-    return x.vertices.shape[0], x.faces.shape[0], x.fan.shape[1]
+def _size_table(infos: list[dict]) -> np.ndarray:
+    """(K, 3) vertex, face and fan counts of shapes from their ``store.info_of``."""
+    return np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
 
 
 def _group_stacks(prepared: list, spread: float = 1.5, *, release: bool = False):
     """All of ``prepared`` stacked by ``_groups``: {group: stacked ``Sampled``}, each shape's
     group (K,) and its position in its stack (K,).  With ``release`` the list's entries are
     dropped as they are copied (``stack_padded``)."""
-    group, padded = _groups(np.array([_sizes_of(x) for x in prepared]), spread)
+    group, padded = _groups(_size_table([info_of(x) for x in prepared]), spread)
     position, stacks = np.zeros(len(prepared), int), {}
     for g, size in padded.items():
         members = np.flatnonzero(group == g)
@@ -173,7 +174,7 @@ class _Spill:
         self.folder, self.infos = folder, []
         for k, x in enumerate(prepared_iter):
             save_prepared(self._path(k), x)
-            self.infos.append(dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1]))
+            self.infos.append(info_of(x))
 
     def _path(self, k):
         return os.path.join(self.folder, f"{k:07d}.npz")
@@ -203,9 +204,8 @@ def _blocks(group: np.ndarray, block_size: int | None) -> np.ndarray:
 
 
 def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 2.0) -> int | None:
-    """Shapes per block so that two blocks of shapes (those of the block pair in flight, and
-    their stacked copies built one shape at a time) fit in ``memory`` GiB; None (one block)
-    when all of them do."""
+    """Shapes per block so that two blocks of padded shapes (the stacks of the block pair in
+    flight) fit in ``memory`` GiB; None (one block) when all of them do."""
     fit = int(memory * 2**30 // max(2 * shape_bytes, 1))
     return None if fit >= n_shapes else max(fit, 2)
 
@@ -214,7 +214,7 @@ def matrix_plan(infos: list[dict], n_samples: int, block_size: int | None, batch
     """What a matrix over shapes with ``infos`` (``PreparedShapes.info``) will hold: pairs,
     groups, blocks and block pairs, and the memory model (bytes per shape in flight, shapes in
     flight at most, bytes of the largest block pair's stacks)."""
-    sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+    sizes = _size_table(infos)
     group, padded = _groups(sizes)
     block = _blocks(group, block_size)
     shape_bytes = np.array([padded_bytes(padded[g], n_samples) for g in group])
@@ -230,6 +230,27 @@ def matrix_plan(infos: list[dict], n_samples: int, block_size: int | None, batch
         "bytes_per_shape": int(shape_bytes.max()), "shapes_in_flight": int(min(K, 2 * (block_size or K))),
         "bytes_in_flight": in_flight, "batch_size": batch_size, "devices": devices,
     }  # fmt: skip
+
+
+def _local_devices(devices) -> tuple:
+    """``pairwise_distances``' devices: None (all local), a count, or a sequence of devices."""
+    local = jax.local_devices()
+    if devices is None:
+        return tuple(local)
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}: this process has {len(local)} local device(s)")
+        return tuple(local[: int(devices)])
+    if not devices:
+        raise ValueError("devices is empty")
+    return tuple(devices)
+
+
+def _threads(threads: int | None, devices: tuple) -> int:
+    """Default: 2 on a single CPU device with at least two cores, else 1."""
+    if threads is None:
+        return 2 if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+    return positive_int(threads, "threads")
 
 
 def pairwise_distances(
@@ -293,19 +314,8 @@ def pairwise_distances(
     batch_size = positive_int(batch_size, "batch_size")
     if block_size is not None:
         block_size = positive_int(block_size, "block_size", 2)
-    local = jax.local_devices()
-    if devices is None:
-        devices = local
-    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
-        if not 1 <= devices <= len(local):
-            raise ValueError(f"devices={devices}: this process has {len(local)} local device(s)")
-        devices = local[: int(devices)]
-    devices = tuple(devices)
-    if not devices:
-        raise ValueError("devices is empty")
-    if threads is None:
-        threads = 2 if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
-    threads = positive_int(threads, "threads")
+    devices = _local_devices(devices)
+    threads = _threads(threads, devices)
     lambdas, popts = None, None
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
@@ -339,7 +349,7 @@ def pairwise_distances(
                 )
             source, infos = shapes, [shapes.info(k) for k in range(len(shapes))]
             if block_size is None:
-                sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+                sizes = _size_table(infos)
                 _, padded = _groups(sizes)
                 block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
         elif block_size is not None and kind != "cf":  # streamed: written to disk as prepared
@@ -357,7 +367,7 @@ def pairwise_distances(
             raise ValueError(f"need at least two shapes, got {K}")
         if infos is None:
             check_dtypes(*source)
-            infos = [dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1]) for x in source]
+            infos = [info_of(x) for x in source]
             block_size = None  # in memory: one block
         dtype = np.asarray(source[0].geodesics).dtype
         return _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, progress, checkpoint, block_size, devices, opts, popts, lambdas, values, dtype)
@@ -390,26 +400,36 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             store.save(index, rows, cols, values)
         bar.update(len(rows))
 
-    def resumed(index, rows, cols) -> bool:
-        """Whether chunk ``index`` was read back from the checkpoint (and filled in)."""
-        values = None if store is None else store.load(index, rows, cols)
-        if values is not None:
-            D[rows, cols] = values
-            bar.update(len(rows))
-        return values is not None
+    def unfinished(chunks: dict):
+        """This process's chunks {index: (rows, cols)} less those read back from the
+        checkpoint (filled in), and a progress bar whose rate and ETA count only new pairs."""
+        nonlocal bar
+        mine = {index: rc for index, rc in chunks.items() if index % n_processes == rank}
+        todo, done = [], 0
+        for index, (rows, cols) in mine.items():
+            values = None if store is None else store.load(index, rows, cols)
+            if values is None:
+                todo.append(index)
+            else:
+                D[rows, cols] = values
+                done += len(rows)
+        total = sum(len(rows) for rows, _ in mine.values())
+        bar = tqdm(total=total, initial=done, desc=f"pairwise {kind}", unit="pair", disable=not progress)
+        return todo
 
+    bar = None
     if kind == "cf":
-        bar = tqdm(total=len(first), desc="pairwise cf", unit="pair", disable=not progress)
+        chunks = {index: (a, b, n, (first[k : k + n], second[k : k + n])) for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64)))}
+        todo = unfinished({index: c[3] for index, c in chunks.items()})
         try:
-            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source])
-            for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64))):
-                rows, cols = first[k : k + n], second[k : k + n]
-                if index % n_processes == rank and not resumed(index, rows, cols):
-                    finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n, None])
+            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source]) if todo else None
+            for index in todo:
+                a, b, n, (rows, cols) = chunks[index]
+                finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n, None])
         finally:
             bar.close()
         return _gathered(D, dtype)[..., 0]
-    sizes = np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos])
+    sizes = _size_table(infos)
     group, padded = _groups(sizes)
     block = _blocks(group, block_size)
     pair_blocks = np.stack([np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1)
@@ -425,10 +445,8 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             size = -(-min(batch_size, len(rows)) // width) * width
             for k in range(0, len(rows), size):
                 jobs.append(((b1, b2), (ga, gb, size), rows[k : k + size], cols[k : k + size], ga, gb))
-    mine = [index for index in range(len(jobs)) if index % n_processes == rank]
-    bar = tqdm(total=sum(len(jobs[i][2]) for i in mine), desc=f"pairwise {kind}", unit="pair", disable=not progress)
+    todo = unfinished({index: (job[2], job[3]) for index, job in enumerate(jobs)})
     try:  # the bar is closed (its line ended) before an error propagates
-        todo = [index for index in mine if not resumed(index, jobs[index][2], jobs[index][3])]
         compiled = set()
         for block_pair in sorted({jobs[i][0] for i in todo}):
             batch = [i for i in todo if jobs[i][0] == block_pair]
@@ -437,11 +455,13 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             for g in sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch}):
                 chosen = members[group[members] == g]
                 position[chosen] = np.arange(len(chosen))
-                shapes = [source[k] for k in chosen]
-                if isinstance(source, list) and block_size is None:
-                    for k in chosen:  # one block: the prepared copies are no longer needed
+                if isinstance(source, list):  # in memory, one block: the prepared copies are dropped as stacked
+                    shapes = [source[k] for k in chosen]
+                    for k in chosen:
                         source[k] = None
-                stacks[g] = stack_padded(shapes, *padded[g], release=True)
+                    stacks[g] = stack_padded(shapes, *padded[g], release=True)
+                else:  # read one at a time into the stack: one unpadded copy in memory at a time
+                    stacks[g] = stack_padded((source[int(k)] for k in chosen), *padded[g], count=len(chosen))
             if width > 1:
                 stacks = {g: _replicated(s, devices) for g, s in stacks.items()}
 
@@ -466,7 +486,7 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
                         compiled.add(jobs[index][1])
                 for future in as_completed(futures):  # results are written (and stored) here, in one thread
                     finished(*future.result())
-            del stacks
+            stacks = None  # freed before the next block pair is read
     finally:
         bar.close()
     D = _gathered(D, dtype)
@@ -504,11 +524,11 @@ def estimate(shapes, *, n_samples: int = 50, batch_size: int = 16, threads: int 
     n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
     infos = [shapes.info(k) for k in range(len(shapes))]
     if block_size is None and kind != "cf":
-        _, padded = _groups(np.array([[i["n_vertices"], i["n_faces"], i["fan_width"]] for i in infos]))
+        _, padded = _groups(_size_table(infos))
         block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
-    width = len(jax.local_devices()) if devices is None else (devices if isinstance(devices, int) else len(devices))
+    width = len(_local_devices(devices))
     plan = matrix_plan(infos, n_prepared, block_size, batch_size, width)
-    workers = threads or (2 if width == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1)
+    workers = _threads(threads, _local_devices(devices))
     m = min(len(shapes), int(np.ceil(np.sqrt(4 * batch_size * workers * width))) + 1)
     chosen = np.unique(np.linspace(0, len(shapes) - 1, m).round().astype(int))
     sample = [shapes[int(k)] for k in chosen]

@@ -242,13 +242,15 @@ def _to_device(a: np.ndarray) -> jax.Array:
     return jax.device_put(a)
 
 
-def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False) -> Sampled:
+def stack_padded(xs, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False, count: int | None = None) -> Sampled:
     """The concrete shapes ``xs`` padded alike and stacked (host, numpy): every stacked array
     is allocated once and filled in place.  With ``release`` the entries of the list ``xs`` are
     set to None as they are copied (their arrays are freed unless referenced elsewhere): the
     (K, V, V) geodesics are written into untouched memory row by row and handed to JAX without
-    a copy on a CPU, so memory holds about one copy of them at any time, not two."""
+    a copy on a CPU, so memory holds about one copy of them at any time, not two.  ``xs`` may
+    also be an iterator of ``count`` shapes (e.g. read from disk one at a time)."""
     out = {}
+    n, k = (len(xs) if count is None else count), -1
     for k, x in enumerate(xs):
         spec = _padding_for(x, n_vertices, n_faces, fan_width)
         for field in dataclasses.fields(x):
@@ -256,12 +258,15 @@ def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, rel
             widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
             if field.name not in out:
                 shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
-                out[field.name] = _aligned_empty((len(xs),) + shape, a.dtype)
+                out[field.name] = _aligned_empty((n,) + shape, a.dtype)
             row = out[field.name][k, ...]  # a view, also of a scalar field
             row[...] = fill  # the padding (and the rows of an empty buffer) ...
             row[tuple(slice(0, d) for d in a.shape)] = a  # ... then the shape's values
-        if release:
+        if release and isinstance(xs, list):
             xs[k] = None
+        del x  # before the next shape is read
+    if k + 1 != n:
+        raise ValueError(f"stack_padded: {k + 1} shapes for count={n}")
     return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
 
 

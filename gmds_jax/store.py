@@ -43,7 +43,7 @@ from ._files import atomic_path, source_digest
 from .distances import fingerprint
 from .problems import Sampled, sampled
 
-__all__ = ["ENV", "PreparedShapes", "shape_cache_dir", "save_prepared", "load_prepared"]
+__all__ = ["ENV", "PreparedShapes", "shape_cache_dir", "info_of", "save_prepared", "load_prepared", "load_info"]
 
 ENV = "GMDS_JAX_SHAPE_CACHE"
 FIELDS = tuple(f.name for f in dataclasses.fields(Sampled))
@@ -63,12 +63,17 @@ def shape_cache_dir(cache=None) -> str | None:
     return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir("shapes")
 
 
+def info_of(x: Sampled) -> dict:
+    """{"fingerprint", "n_vertices", "n_faces", "fan_width"} of a prepared shape: what a
+    matrix needs to plan its pairs without the shape's arrays."""
+    return dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1])
+
+
 def save_prepared(path: str, x: Sampled, warned=()) -> None:
     """``x`` (and the messages of ``warned``: (category name, message) pairs) written to the
     ``.npz`` file ``path`` atomically."""
     arrays = {name: np.asarray(getattr(x, name)) for name in FIELDS}
-    V, F, W = arrays["vertices"].shape[0], arrays["faces"].shape[0], arrays["fan"].shape[1]
-    info = dict(fingerprint=np.array(fingerprint(x)), n_vertices=V, n_faces=F, fan_width=W)
+    info = info_of(x)
     categories = np.array([c for c, _ in warned], dtype=str)
     messages = np.array([m for _, m in warned], dtype=str)
     with atomic_path(path) as tmp:
@@ -231,10 +236,7 @@ class PreparedShapes(collections.abc.Sequence):
         except OSError:
             entry = None
         info = None if entry is None else load_info(entry)
-        if info is None:
-            x = self[k]
-            info = dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1])
-        return info
+        return info_of(self[k]) if info is None else info
 
     def _prepare(self, k: int, entry: str):
         from .preprocess import load_shape
