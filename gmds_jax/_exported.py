@@ -49,24 +49,60 @@ class ExportedCache:
         self._static = set(jit_kwargs.get("static_argnames", ()))
         self._signature = inspect.signature(fun)
         self._calls: dict[str, object] = {}  # key -> jitted exported call (in memory)
+        self._compiled: dict[str, object] = {}  # key -> Future of a compiled call (``warm``)
 
     def calls(self):
         return list(self._calls.values())
 
+    def n_warmed(self) -> int:
+        return len(self._compiled)
+
     def clear(self):
         self._calls.clear()
+        self._compiled.clear()
 
-    def __call__(self, *args, **kwargs):
+    def _bind(self, args, kwargs):
         bound = self._signature.bind(*args, **kwargs)
         bound.apply_defaults()
         static = {k: v for k, v in bound.arguments.items() if k in self._static}
         dynamic = {k: v for k, v in bound.arguments.items() if k not in self._static}
         leaves, treedef = jax.tree.flatten(dynamic)
-        key = self._key(static, treedef, leaves)
+        return static, leaves, treedef, self._key(static, treedef, leaves)
+
+    def _call_for(self, key, static, treedef, leaves):
         call = self._calls.get(key)
         if call is None:
             call = self._calls[key] = self._load_or_export(key, static, treedef, leaves)
-        flat, out_tree = call
+        return call
+
+    def warm(self, *args, **kwargs):
+        """Start loading (or tracing) and compiling the program for these arguments (arrays or
+        ``jax.ShapeDtypeStruct``s on the default device) in a background thread, so that it
+        overlaps the caller's preparation of the real inputs; a later call with inputs of those
+        shapes waits for it instead of compiling again."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        static, leaves, treedef, key = self._bind(args, kwargs)
+        if key not in self._compiled:
+            def compile_():
+                flat, out_tree = self._call_for(key, static, treedef, leaves)
+                return flat.lower(*leaves).compile(), out_tree
+
+            pool = ThreadPoolExecutor(1)
+            self._compiled[key] = pool.submit(compile_)
+            pool.shutdown(wait=False)  # the thread runs on; the caller does not wait
+
+    def __call__(self, *args, **kwargs):
+        static, leaves, treedef, key = self._bind(args, kwargs)
+        warmed = self._compiled.get(key)
+        home = {jax.local_devices()[0]}  # where ``warm`` compiled
+        if warmed is not None and all(x.devices() == home for x in leaves if isinstance(x, jax.Array)):
+            try:
+                compiled, out_tree = warmed.result()
+                return jax.tree.unflatten(out_tree, compiled(*leaves))
+            except Exception:  # a failed warm-up (or inputs it did not foresee): the usual path
+                self._compiled.pop(key, None)
+        flat, out_tree = self._call_for(key, static, treedef, leaves)
         return jax.tree.unflatten(out_tree, flat(*leaves))
 
     def _key(self, static, treedef, leaves) -> str:

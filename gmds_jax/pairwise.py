@@ -23,12 +23,12 @@ from ._checks import positive_int
 from ._jit import jit
 from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, gmds_options, partial_options
 from .geometry.mesh import Shape
-from .problems import Sampled, bucket_size, select, stack_padded
+from .problems import Sampled, bucket_size, select, stack_loaded, stack_padded, stacked_struct
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions, correspondence_tables, mean_distortion, solve_gh
 from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
-from .store import PreparedShapes, info_of, load_prepared, save_prepared
+from .store import SUFFIX, PreparedShapes, info_of, load_prepared, save_prepared
 
 __all__ = ["pairwise_distances", "prepare_shapes", "estimate", "matrix_plan", "auto_block_size", "padded_bytes", "NORMALIZATIONS"]
 
@@ -177,7 +177,7 @@ class _Spill:
             self.infos.append(info_of(x))
 
     def _path(self, k):
-        return os.path.join(self.folder, f"{k:07d}.npz")
+        return os.path.join(self.folder, f"{k:07d}{SUFFIX}")
 
     def __len__(self):
         return len(self.infos)
@@ -452,7 +452,17 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             batch = [i for i in todo if jobs[i][0] == block_pair]
             members = np.flatnonzero(np.isin(block, block_pair))
             stacks, position = {}, np.zeros(K, int)
-            for g in sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch}):
+            groups_here = sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch})
+            rows_of = {g: np.count_nonzero(group[members] == g) for g in groups_here}
+            program = {i: (*jobs[i][1], rows_of[jobs[i][4]], rows_of[jobs[i][5]]) for i in batch}  # what compiles
+            warm = getattr(_gh_chunk, "warm", None)  # (None when a test wraps the solver)
+            if width == 1 and warm is not None and not isinstance(source, list):
+                # compile (or load) this block pair's new programs while its shapes are read
+                like = source[int(members[0])]
+                for ga, gb, size, na, nb in {program[i] for i in batch} - compiled:
+                    index = np.zeros(size, np.int64)  # as the chunks' indices
+                    warm(stacked_struct(like, na, padded[ga]), stacked_struct(like, nb, padded[gb]), index, index, opts, popts, lambdas, values)
+            for g in groups_here:
                 chosen = members[group[members] == g]
                 position[chosen] = np.arange(len(chosen))
                 if isinstance(source, list):  # in memory, one block: the prepared copies are dropped as stacked
@@ -460,8 +470,8 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
                     for k in chosen:
                         source[k] = None
                     stacks[g] = stack_padded(shapes, *padded[g], release=True)
-                else:  # read one at a time into the stack: one unpadded copy in memory at a time
-                    stacks[g] = stack_padded((source[int(k)] for k in chosen), *padded[g], count=len(chosen))
+                else:  # read into the stack one at a time per thread
+                    stacks[g] = stack_loaded(lambda k: source[int(chosen[k])], len(chosen), *padded[g])
             if width > 1:
                 stacks = {g: _replicated(s, devices) for g, s in stacks.items()}
 
@@ -479,11 +489,11 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 futures = []
                 for index in batch:
-                    if jobs[index][1] in compiled:
+                    if program[index] in compiled:
                         futures.append(pool.submit(solve, index))
-                    else:  # the first chunk of each compiled shape runs alone: one compile, not one per thread
+                    else:  # the first chunk of each program runs alone: one compile, not one per thread
                         finished(*solve(index))
-                        compiled.add(jobs[index][1])
+                        compiled.add(program[index])
                 for future in as_completed(futures):  # results are written (and stored) here, in one thread
                     finished(*future.result())
             stacks = None  # freed before the next block pair is read

@@ -242,31 +242,64 @@ def _to_device(a: np.ndarray) -> jax.Array:
     return jax.device_put(a)
 
 
-def stack_padded(xs, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False, count: int | None = None) -> Sampled:
+def stacked_struct(x: Sampled, n: int, sizes: tuple[int, int, int]) -> Sampled:
+    """The ``jax.ShapeDtypeStruct``s of ``n`` shapes like ``x`` padded to ``sizes`` and
+    stacked (``stack_padded``'s output, for compiling before the stack exists)."""
+    spec = _padding(*(s - t for s, t in zip(sizes, _sizes(x))))  # any x: only the padded sizes matter
+    fields = {}
+    for field in dataclasses.fields(x):
+        a = np.asarray(getattr(x, field.name))
+        widths, _ = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
+        fields[field.name] = jax.ShapeDtypeStruct((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
+    return Sampled(**fields)
+
+
+def _stack_row(out: dict, k: int, x: Sampled, sizes: tuple[int, int, int], n: int) -> None:
+    """Write ``x`` padded to ``sizes`` = (V, F, W) as row ``k`` of the stacked arrays ``out``
+    (allocated for ``n`` rows from the first row written): the values, then only the padding."""
+    spec = _padding_for(x, *sizes)
+    for field in dataclasses.fields(x):
+        a = np.asarray(getattr(x, field.name))
+        widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
+        if field.name not in out:
+            out[field.name] = _aligned_empty((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
+        row = out[field.name][k, ...]  # a view, also of a scalar field
+        inner = tuple(slice(0, d) for d in a.shape)
+        row[inner] = a
+        for axis, d in enumerate(a.shape):  # the padding: slabs beyond each axis's extent
+            if row.shape[axis] > d:
+                row[inner[:axis] + (slice(d, None),)] = fill
+
+
+def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False) -> Sampled:
     """The concrete shapes ``xs`` padded alike and stacked (host, numpy): every stacked array
     is allocated once and filled in place.  With ``release`` the entries of the list ``xs`` are
     set to None as they are copied (their arrays are freed unless referenced elsewhere): the
     (K, V, V) geodesics are written into untouched memory row by row and handed to JAX without
-    a copy on a CPU, so memory holds about one copy of them at any time, not two.  ``xs`` may
-    also be an iterator of ``count`` shapes (e.g. read from disk one at a time)."""
-    out = {}
-    n, k = (len(xs) if count is None else count), -1
+    a copy on a CPU, so memory holds about one copy of them at any time, not two."""
+    out, sizes = {}, (n_vertices, n_faces, fan_width)
     for k, x in enumerate(xs):
-        spec = _padding_for(x, n_vertices, n_faces, fan_width)
-        for field in dataclasses.fields(x):
-            a = np.asarray(getattr(x, field.name))
-            widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-            if field.name not in out:
-                shape = tuple(d + w for d, (_, w) in zip(a.shape, widths))
-                out[field.name] = _aligned_empty((n,) + shape, a.dtype)
-            row = out[field.name][k, ...]  # a view, also of a scalar field
-            row[...] = fill  # the padding (and the rows of an empty buffer) ...
-            row[tuple(slice(0, d) for d in a.shape)] = a  # ... then the shape's values
-        if release and isinstance(xs, list):
+        _stack_row(out, k, x, sizes, len(xs))
+        if release:
             xs[k] = None
-        del x  # before the next shape is read
-    if k + 1 != n:
-        raise ValueError(f"stack_padded: {k + 1} shapes for count={n}")
+    return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
+
+
+def stack_loaded(load, n: int, n_vertices: int, n_faces: int, fan_width: int, workers: int = 2) -> Sampled:
+    """``stack_padded`` of the ``n`` shapes ``load(k)`` (k = 0 … n-1, e.g. read from disk),
+    loaded and copied by ``workers`` threads (reading, checking and copying release the GIL):
+    about one unpadded shape per thread in memory at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    out, sizes = {}, (n_vertices, n_faces, fan_width)
+    _stack_row(out, 0, load(0), sizes, n)  # allocates the stacked arrays
+
+    def fill(rows):
+        for k in rows:
+            _stack_row(out, k, load(k), sizes, n)
+
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(fill, [range(1 + w, n, workers) for w in range(workers)]))
     return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
 
 

@@ -19,7 +19,8 @@ bytes share an entry.
 
 Entries are written completely or not at all (a temporary file renamed into place), so two
 processes filling the cache at once each write whole entries and the last rename wins.  An
-entry is used only if it reads back whole (the zip CRC of every array), has every field with
+entry (``save_prepared``'s format: a JSON header, then the raw arrays; one read and zero-copy
+views of the memory-mapped file, ~2 ms for 6 MB) is used only if it reads back whole (the CRC-32 of every array), has every field with
 consistent shapes and finite geodesics, and its stored fingerprint equals the one recomputed
 from its arrays; otherwise it is prepared and written again.  Disk: about 4·V² bytes per shape
 (4 GB for 1,000 shapes of 1,000 vertices).
@@ -31,10 +32,14 @@ import collections.abc
 import dataclasses
 import functools
 import hashlib
+import json
+import mmap
 import os
 import shutil
+import struct
 import tempfile
 import warnings
+import zlib
 
 import numpy as np
 
@@ -48,7 +53,7 @@ __all__ = ["ENV", "PreparedShapes", "shape_cache_dir", "info_of", "save_prepared
 ENV = "GMDS_JAX_SHAPE_CACHE"
 FIELDS = tuple(f.name for f in dataclasses.fields(Sampled))
 NORMALIZATIONS = ("area", "none")
-_INFO = ("fingerprint", "n_vertices", "n_faces", "fan_width")
+SUFFIX = ".shape"  # the files of ``save_prepared``
 
 
 def shape_cache_dir(cache=None) -> str | None:
@@ -69,47 +74,86 @@ def info_of(x: Sampled) -> dict:
     return dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1])
 
 
+_MAGIC = b"GMDSJAX-SHAPE-1\n"
+_ALIGN = 64  # bytes: every array starts at a multiple (aligned, zero-copy views)
+
+
+def _aligned(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
+
+
 def save_prepared(path: str, x: Sampled, warned=()) -> None:
-    """``x`` (and the messages of ``warned``: (category name, message) pairs) written to the
-    ``.npz`` file ``path`` atomically."""
-    arrays = {name: np.asarray(getattr(x, name)) for name in FIELDS}
-    info = info_of(x)
-    categories = np.array([c for c, _ in warned], dtype=str)
-    messages = np.array([m for _, m in warned], dtype=str)
+    """``x`` (and the messages of ``warned``: (category name, message) pairs) written to
+    ``path`` atomically: a magic line, a JSON header (fields, dtypes, shapes, offsets, the
+    CRC-32 of every array, ``info_of(x)``, the warnings) and the raw arrays, each 64-byte
+    aligned, so that reading one back is a single read and views (no parsing, no copies)."""
+    fields, raws, offset = [], [], 0
+    for name in FIELDS:
+        a = np.asarray(getattr(x, name))
+        raws.append(a.tobytes())  # C order
+        fields.append([name, a.dtype.str, list(a.shape), offset, a.nbytes, zlib.crc32(raws[-1])])
+        offset = _aligned(offset + a.nbytes)
+    header = json.dumps({"fields": fields, "info": info_of(x), "warnings": [list(w) for w in warned]}).encode()
+    start = _aligned(len(_MAGIC) + 8 + len(header))
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays, **info, warning_categories=categories, warnings=messages)
+            fh.write(_MAGIC + struct.pack("<Q", len(header)) + header)
+            for raw, field in zip(raws, fields):
+                fh.seek(start + field[3])
+                fh.write(raw)
+
+
+def _header(head: bytes):
+    """(header dict, payload start) of a stored shape's first bytes; ValueError if not one."""
+    if bytes(head[: len(_MAGIC)]) != _MAGIC:
+        raise ValueError("not a prepared shape")
+    (n,) = struct.unpack("<Q", head[len(_MAGIC) : len(_MAGIC) + 8])
+    end = len(_MAGIC) + 8 + n
+    if len(head) < end:
+        raise ValueError("truncated header")
+    return json.loads(bytes(head[len(_MAGIC) + 8 : end])), _aligned(end)
+
+
+def _read(path: str):
+    """The bytes of ``path``, memory-mapped read-only (no copy: views read the page cache)."""
+    with open(path, "rb") as fh:
+        return memoryview(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ))
 
 
 def load_prepared(path: str):
-    """(``Sampled`` of numpy arrays, warnings) from ``save_prepared``'s file, or None when it
-    is absent, unreadable, incomplete or inconsistent (never a damaged shape)."""
+    """(``Sampled`` of read-only numpy arrays, warnings) from ``save_prepared``'s file, or
+    None when it is absent, unreadable, truncated, damaged (an array's CRC-32) or
+    inconsistent (shapes, finite geodesics, its fingerprint recomputed): never a damaged
+    shape.  The arrays are views of the memory-mapped file (the cache's files are replaced by
+    renames, never rewritten in place)."""
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            arrays = {name: z[name] for name in FIELDS}  # reading a member checks its CRC
-            stored = str(z["fingerprint"])
-            warned = list(zip(z["warning_categories"].tolist(), z["warnings"].tolist()))
-    except Exception:  # absent, truncated, garbage, another format
-        return None
-    try:
-        x = Sampled(**arrays)
+        data = _read(path)
+        header, start = _header(data)
+        arrays = {}
+        for name, dtype, shape, at, nbytes, crc in header["fields"]:
+            if start + at + nbytes > len(data) or zlib.crc32(memoryview(data)[start + at : start + at + nbytes]) != crc:
+                return None
+            arrays[name] = np.frombuffer(data, np.dtype(dtype), int(np.prod(shape)), start + at).reshape(shape)
+        x = Sampled(**{name: arrays[name] for name in FIELDS})
         V, N = x.vertices.shape[0], x.samples.shape[0]
         consistent = (
             x.geodesics.shape == (V, V) and x.to_samples.shape == (V, N) and x.ball_distances.shape == (N, V)
             and x.areas.shape == x.valid.shape == (V,) and x.measure.shape == (N,) and bool(np.all(np.isfinite(x.geodesics)))
         )  # fmt: skip
-        if not consistent or fingerprint(x) != stored:
+        if not consistent or fingerprint(x) != header["info"]["fingerprint"]:
             return None
-    except Exception:
+        return x, [tuple(w) for w in header["warnings"]]
+    except Exception:  # absent, truncated, garbage, another format
         return None
-    return x, warned
 
 
 def load_info(path: str) -> dict | None:
-    """The fingerprint and sizes of a stored shape (read without its arrays), or None."""
+    """``info_of`` a stored shape, read from its header alone, or None."""
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            return {k: (str(z[k]) if k == "fingerprint" else int(z[k])) for k in _INFO}
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+            info = _header(head)[0]["info"]
+        return {k: (str(v) if k == "fingerprint" else int(v)) for k, v in info.items()}
     except Exception:
         return None
 
@@ -200,7 +244,7 @@ class PreparedShapes(collections.abc.Sequence):
             h.update(repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode())
             h.update(_preparation_digest().encode())
             self._keys[k] = h.hexdigest()
-        return os.path.join(self.folder, self._keys[k][:2], self._keys[k] + ".npz")
+        return os.path.join(self.folder, self._keys[k][:2], self._keys[k] + SUFFIX)
 
     def _index(self, k) -> int:
         k = int(k)
@@ -220,12 +264,15 @@ class PreparedShapes(collections.abc.Sequence):
         loaded = load_prepared(entry)
         if loaded is None:
             loaded = self._prepare(k, entry)
-        x, warned = loaded
+        self._warn_once(k, loaded[1])
+        return loaded[0]
+
+    def _warn_once(self, k: int, warned) -> None:
+        """The warnings of preparing shape ``k``, shown on its first use by this object."""
         if k not in self._warned:
             self._warned.add(k)
             for category, message in warned:
-                warnings.warn(f"{path}: {message}", _warning_category(category), stacklevel=2)
-        return x
+                warnings.warn(f"{self.paths[k]}: {message}", _warning_category(category), stacklevel=3)
 
     def info(self, k) -> dict:
         """{"fingerprint", "n_vertices", "n_faces", "fan_width"} of shape ``k`` (prepared if

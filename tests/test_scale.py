@@ -42,7 +42,7 @@ def _same(a: gj.Sampled, b: gj.Sampled) -> bool:
 
 
 def _entries(cache):
-    return sorted(os.path.join(d, n) for d, _, names in os.walk(cache) for n in names if n.endswith(".npz"))
+    return sorted(os.path.join(d, n) for d, _, names in os.walk(cache) for n in names if n.endswith(store.SUFFIX))
 
 
 def test_the_cache_prepares_each_file_once_and_never_uses_a_damaged_entry(folder, tmp_path):
@@ -64,8 +64,8 @@ def test_the_cache_prepares_each_file_once_and_never_uses_a_damaged_entry(folder
     raw[len(raw) // 3] ^= 1
     Path(entries[2]).write_bytes(bytes(raw))
     damaged = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
-    infos = [damaged.info(k) for k in range(5)]  # reads only the small members: a bit flip in the
-    assert damaged.prepared == 2  # geodesics is found when the arrays are read (their CRC), below
+    infos = [damaged.info(k) for k in range(5)]  # reads only the header: the truncated arrays and the
+    assert damaged.prepared == 1  # flipped bit are found when the arrays are read (sizes, CRC), below
     assert [i["fingerprint"] for i in infos] == [gj.distances.fingerprint(x) for x in reference]
     assert all(_same(damaged[k], reference[k]) for k in range(5)) and damaged.prepared == 3
     # other options, another sample count: other entries; the same bytes elsewhere: the same entry
@@ -101,7 +101,7 @@ def test_two_writers_filling_the_cache_at_once_get_whole_entries(folder, tmp_pat
         a, b = pool.map(fill, range(2))
     assert a == b and len(_entries(cache)) == 5
     assert all(store.load_prepared(e) is not None for e in _entries(cache))
-    assert not [n for d, _, names in os.walk(cache) for n in names if not n.endswith(".npz")]  # no temporary files left
+    assert not [n for d, _, names in os.walk(cache) for n in names if n.startswith(".")]  # no temporary files left
 
 
 @pytest.fixture(scope="module")
