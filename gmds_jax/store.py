@@ -23,7 +23,8 @@ entry (``save_prepared``'s format: a JSON header, then the raw arrays; one read 
 views of the memory-mapped file, ~2 ms for 6 MB) is used only if it reads back whole (the CRC-32 of every array), has every field with
 consistent shapes and finite geodesics, and its stored fingerprint equals the one recomputed
 from its arrays; otherwise it is prepared and written again.  Disk: about 4·V² bytes per shape
-(4 GB for 1,000 shapes of 1,000 vertices).
+(4 GB for 1,000 shapes of 1,000 vertices).  Nothing is evicted: each version of the
+preparing code writes into its own subfolder, and those of older versions can be deleted.
 """
 
 from __future__ import annotations
@@ -244,7 +245,8 @@ class PreparedShapes(collections.abc.Sequence):
             h.update(repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode())
             h.update(_preparation_digest().encode())
             self._keys[k] = h.hexdigest()
-        return os.path.join(self.folder, self._keys[k][:2], self._keys[k] + SUFFIX)
+        # one subfolder per version of the preparing code: older versions' folders can be deleted
+        return os.path.join(self.folder, _preparation_digest()[:16], self._keys[k][:2], self._keys[k] + SUFFIX)
 
     def _index(self, k) -> int:
         k = int(k)
