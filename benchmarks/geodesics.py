@@ -36,12 +36,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 import skimage.data  # noqa: E402
+from _timing import median_time  # noqa: E402
 from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
 from gmds_jax.geometry import geodesics as geo  # noqa: E402
 from gmds_jax.geometry.mesh import face_edges  # noqa: E402
 from gmds_jax.preprocess import binarize, mask_to_polygon, triangulate_polygon  # noqa: E402
-from _timing import median_time  # noqa: E402
 
 
 def errors(d, ref, rows=None):
@@ -96,19 +96,31 @@ def fmm_rows(mask, v, rows):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 2500, 5000])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fmm-sources", type=int, default=60)
-    ap.add_argument("--edge-targets", type=int, nargs="*", default=[200, 350, 500], help="boundary edge counts (none: skip the table)")
+    ap.add_argument(
+        "--edge-targets",
+        type=int,
+        nargs="*",
+        default=[200, 350, 500],
+        help="boundary edge counts (none: skip the table)",
+    )
     ap.add_argument("--edge-vertices", type=int, default=2500)
-    ap.add_argument("--data", default=None, help="folder of silhouette images for the edge-count table")
+    ap.add_argument(
+        "--data", default=None, help="folder of silhouette images for the edge-count table"
+    )
     ap.add_argument("--data-count", type=int, default=2)
     args = ap.parse_args()
 
     mask = binarize(skimage.data.horse())
     rings, component = mask_to_polygon(mask)
-    print(f"horse: {component.sum()} px, polygon of {sum(map(len, rings))} corners; CPU: {jax.devices()[0]}")
+    print(
+        f"horse: {component.sum()} px, polygon of {sum(map(len, rings))} corners; CPU: {jax.devices()[0]}"
+    )
     header = f"{'V':>5} {'method':<26} {'time s':>8} {'× dijkstra':>10} {'mean err %':>10} {'p99 err %':>9} {'peak MiB':>9}"
     print(header)
     print("-" * len(header))
@@ -120,7 +132,14 @@ def main():
         g = edge_graph(v, f)
         t_dij = median_time(lambda: dijkstra(g, directed=False), args.repeats)
         d_dij = dijkstra(g, directed=False)
-        rows.append(("scipy dijkstra", t_dij, *errors(d_dij, ref), numpy_peak(lambda: dijkstra(g, directed=False))))
+        rows.append(
+            (
+                "scipy dijkstra",
+                t_dij,
+                *errors(d_dij, ref),
+                numpy_peak(lambda: dijkstra(g, directed=False)),
+            )
+        )
         for method in geo.METHODS:
             run = lambda: geo.geodesic_matrix((v, f), method=method).block_until_ready()  # noqa: E731
             t0 = time.perf_counter()
@@ -129,14 +148,25 @@ def main():
             reps = args.repeats if first < 20 else 1  # the slowest case: one warm run
             t = median_time(run, reps)
             mem = _method_memory(method, v, f)
-            rows.append((f"gmds_jax {method}" + ("" if reps > 1 else " (1 run)"), t, *errors(d, ref), mem))
+            rows.append(
+                (f"gmds_jax {method}" + ("" if reps > 1 else " (1 run)"), t, *errors(d, ref), mem)
+            )
         src = np.linspace(0, V - 1, args.fmm_sources).astype(int)
         t0 = time.perf_counter()
         d_fmm = fmm_rows(component, v, src)
         t_fmm = (time.perf_counter() - t0) / len(src) * V
-        rows.append(("scikit-fmm (extrapolated)", t_fmm, *errors(d_fmm, ref, src), numpy_peak(lambda: fmm_rows(component, v, src[:2]))))
+        rows.append(
+            (
+                "scikit-fmm (extrapolated)",
+                t_fmm,
+                *errors(d_fmm, ref, src),
+                numpy_peak(lambda: fmm_rows(component, v, src[:2])),
+            )
+        )
         for name, t, mean, p99, mem in rows:
-            print(f"{V:>5} {name:<26} {t:8.3f} {t / t_dij:10.2f} {100 * mean:10.3f} {100 * p99:9.3f} {mem:9.1f}")
+            print(
+                f"{V:>5} {name:<26} {t:8.3f} {t / t_dij:10.2f} {100 * mean:10.3f} {100 * p99:9.3f} {mem:9.1f}"
+            )
         print()
     if args.edge_targets:
         edge_table(mask, args)
@@ -153,7 +183,9 @@ def _sources(mask, args):
 
         from gmds_jax.preprocess.io import read_image
 
-        files = sorted(f for f in glob.glob(os.path.join(args.data, "*")) if not f.endswith((".txt", ".md")))
+        files = sorted(
+            f for f in glob.glob(os.path.join(args.data, "*")) if not f.endswith((".txt", ".md"))
+        )
         for path in files[:: max(1, len(files) // max(1, args.data_count))][: args.data_count]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -165,7 +197,9 @@ def edge_table(mask, args):
     """Exact method ÷ Dijkstra at about ``--edge-vertices`` vertices, per boundary edge count."""
     from gmds_jax.geometry.mesh import boundary_loops, face_neighbors, polygon_corners
 
-    print(f"exact geodesics vs Dijkstra by boundary size (~{args.edge_vertices} vertices, median of {args.repeats})")
+    print(
+        f"exact geodesics vs Dijkstra by boundary size (~{args.edge_vertices} vertices, median of {args.repeats})"
+    )
     header = f"{'shape':<22} {'tol px':>6} {'edges':>5} {'reflex':>6} {'V':>5} {'gmds s':>7} {'dijkstra s':>10} {'ratio':>6}"
     print(header)
     print("-" * len(header))
@@ -192,8 +226,14 @@ def edge_table(mask, args):
             e, _, _, r = polygon_corners(v, boundary_loops(f, face_neighbors(f)))
             g = edge_graph(v, f)
             t_dij = median_time(lambda: dijkstra(g, directed=False), args.repeats)
-            t_gj = median_time(lambda: geo.geodesic_matrix((v, f), method="exact").block_until_ready(), args.repeats)
-            print(f"{name[:22]:<22} {tol:6.2f} {len(e):5d} {len(r):6d} {len(v):5d} {t_gj:7.3f} {t_dij:10.3f} {t_gj / t_dij:6.2f}", flush=True)
+            t_gj = median_time(
+                lambda: geo.geodesic_matrix((v, f), method="exact").block_until_ready(),
+                args.repeats,
+            )
+            print(
+                f"{name[:22]:<22} {tol:6.2f} {len(e):5d} {len(r):6d} {len(v):5d} {t_gj:7.3f} {t_dij:10.3f} {t_gj / t_dij:6.2f}",
+                flush=True,
+            )
 
 
 def _method_memory(method, v, f):
@@ -206,12 +246,24 @@ def _method_memory(method, v, f):
         e, _, _, r = polygon_corners(v, boundary_loops(f, face_neighbors(f)))
         Ep, Rp = geo._bucket(len(e), 16), geo._bucket(len(r), 16)
         z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
-        return jax_memory(geo.exact_geodesics, z(Vp, 2), z(Ep, 2, 2), z(Vp, 2), z(Vp, 2), jnp.zeros(Rp, jnp.int32), jnp.zeros(Rp, bool))
+        return jax_memory(
+            geo.exact_geodesics,
+            z(Vp, 2),
+            z(Ep, 2, 2),
+            z(Vp, 2),
+            z(Vp, 2),
+            jnp.zeros(Rp, jnp.int32),
+            jnp.zeros(Rp, bool),
+        )
     idx, g = geo._triangle_update_tables(v, f)
     inc = geo._incidence(idx[:, 2], V)
     Sp = geo._bucket(V, 64)
     return jax_memory(
-        geo.marching_geodesics, jnp.asarray(idx, jnp.int32), jnp.asarray(g, jnp.float32), jnp.asarray(inc, jnp.int32), jnp.zeros(Sp, jnp.int32)
+        geo.marching_geodesics,
+        jnp.asarray(idx, jnp.int32),
+        jnp.asarray(g, jnp.float32),
+        jnp.asarray(inc, jnp.int32),
+        jnp.zeros(Sp, jnp.int32),
     )
 
 

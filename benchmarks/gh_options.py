@@ -40,7 +40,9 @@ def main(settings: list[str]) -> None:
     pairs = np.array([(i, j) for i in range(K) for j in range(i + 1, K)])
     labels = np.array([a.class_name for a in arts])
     same = labels[pairs[:, 0]] == labels[pairs[:, 1]]
-    print("| options | ms/pair | same-class mean | different-class mean | max same | min different | NN | quadruped corr. error |")
+    print(
+        "| options | ms/pair | same-class mean | different-class mean | max same | min different | NN | quadruped corr. error |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for setting in settings or [""]:
         opts = GMDSOptions(**eval(f"dict({setting})"))  # noqa: S307 - command-line options of a benchmark
@@ -55,7 +57,10 @@ def main(settings: list[str]) -> None:
             return jax.vmap(one)(ii, jj)
 
         def run():
-            out = [batch(jnp.asarray(pairs[k : k + CHUNK, 0]), jnp.asarray(pairs[k : k + CHUNK, 1])) for k in range(0, len(pairs), CHUNK)]
+            out = [
+                batch(jnp.asarray(pairs[k : k + CHUNK, 0]), jnp.asarray(pairs[k : k + CHUNK, 1]))
+                for k in range(0, len(pairs), CHUNK)
+            ]
             return jax.block_until_ready(out)
 
         run()  # compile
@@ -73,9 +78,14 @@ def main(settings: list[str]) -> None:
             if same[k] and labels[i] == "quadruped":
                 pa = np.asarray(prepared[i].vertices[prepared[i].samples])
                 truth = datasets.correspondence(arts[i], arts[j], pa)
-                errs.append(gj.metrics.correspondence_error(mapped[k], truth, prepared[j].diameter).mean())
-        print(f"| {setting or 'defaults'} | {ms:.1f} | {d[same].mean():.3f} | {d[~same].mean():.2f} | {d[same].max():.2f} | "
-              f"{d[~same].min():.2f} | {nn:.2f} | {np.mean(errs):.3f} |", flush=True)
+                errs.append(
+                    gj.metrics.correspondence_error(mapped[k], truth, prepared[j].diameter).mean()
+                )
+        print(
+            f"| {setting or 'defaults'} | {ms:.1f} | {d[same].mean():.3f} | {d[~same].mean():.2f} | {d[same].max():.2f} | "
+            f"{d[~same].min():.2f} | {nn:.2f} | {np.mean(errs):.3f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

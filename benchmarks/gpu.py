@@ -50,26 +50,47 @@ def _ott_batch_solver():
     from ott.solvers.linear import sinkhorn
     from ott.solvers.quadratic import gromov_wasserstein
 
-    solver = gromov_wasserstein.GromovWasserstein(sinkhorn.Sinkhorn(), epsilon=5e-3, relative_epsilon="mean", max_iterations=20)
+    solver = gromov_wasserstein.GromovWasserstein(
+        sinkhorn.Sinkhorn(), epsilon=5e-3, relative_epsilon="mean", max_iterations=20
+    )
 
     def one(ca, cb, a, b):
-        problem = quadratic_problem.QuadraticProblem(geometry.Geometry(cost_matrix=ca), geometry.Geometry(cost_matrix=cb), a=a, b=b)
+        problem = quadratic_problem.QuadraticProblem(
+            geometry.Geometry(cost_matrix=ca), geometry.Geometry(cost_matrix=cb), a=a, b=b
+        )
         return solver(problem).reg_gw_cost
 
     return jax.jit(jax.vmap(one))
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--n-samples", type=int, nargs="+", default=[50, 100, 200])
     ap.add_argument("--batch-sizes", type=int, nargs="+", default=[16, 64, 256, 1024])
-    ap.add_argument("--pairs", type=int, default=1024, help="pairs timed per (N, batch size); at least one batch")
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=1024,
+        help="pairs timed per (N, batch size); at least one batch",
+    )
     ap.add_argument("--n-vertices", type=int, default=600)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="small settings for a check on a CPU (N = 25, batches 4 and 8)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="small settings for a check on a CPU (N = 25, batches 4 and 8)",
+    )
     args = ap.parse_args()
     if args.quick:
-        args.n_samples, args.batch_sizes, args.pairs, args.n_vertices, args.repeats = [25], [4, 8], 8, 300, 1
+        args.n_samples, args.batch_sizes, args.pairs, args.n_vertices, args.repeats = (
+            [25],
+            [4, 8],
+            8,
+            300,
+            1,
+        )
 
     device = jax.devices()[0]
     data = gj.datasets.make_dataset(CLASSES, 4, seed=0)
@@ -78,8 +99,12 @@ def main():
     iu, ju = np.triu_indices(K, 1)
     opts = gmds_options("linf")
     ott_solve = _ott_batch_solver()
-    print(f"device: {device.device_kind} ({jax.default_backend()}), {jax.device_count()} device(s); {K} built-in shapes, ~{args.n_vertices} vertices\n")
-    print("| N | batch | GMDS pairs/s | OTT-JAX entropic GW pairs/s | GMDS ÷ OTT | GMDS compile s |")
+    print(
+        f"device: {device.device_kind} ({jax.default_backend()}), {jax.device_count()} device(s); {K} built-in shapes, ~{args.n_vertices} vertices\n"
+    )
+    print(
+        "| N | batch | GMDS pairs/s | OTT-JAX entropic GW pairs/s | GMDS ÷ OTT | GMDS compile s |"
+    )
     print("|---:|---:|---:|---:|---:|---:|")
     for N in args.n_samples:
         prepared = prepare_shapes(shapes, N, "area")
@@ -95,7 +120,9 @@ def main():
                 t0 = time.perf_counter()
                 jax.block_until_ready(_gh_chunk(stack, stack, *chunks[0], opts))
                 compile_s = time.perf_counter() - t0
-                t_gmds = _median_time(lambda: [_gh_chunk(stack, stack, a, b, opts) for a, b in chunks], args.repeats)
+                t_gmds = _median_time(
+                    lambda: [_gh_chunk(stack, stack, a, b, opts) for a, b in chunks], args.repeats
+                )
                 ott_args = [(Cs[a], Cs[b], ws[a], ws[b]) for a, b in chunks]
                 jax.block_until_ready(ott_solve(*ott_args[0]))
                 t_ott = _median_time(lambda: [ott_solve(*x) for x in ott_args], args.repeats)
@@ -106,7 +133,10 @@ def main():
                 raise
             pairs = batch * n_batches
             g, o = pairs / t_gmds, pairs / t_ott
-            print(f"| {N} | {batch} | {g:,.0f} | {o:,.0f} | {g / o:.2f} | {compile_s - t_gmds / n_batches:.1f} |", flush=True)
+            print(
+                f"| {N} | {batch} | {g:,.0f} | {o:,.0f} | {g / o:.2f} | {compile_s - t_gmds / n_batches:.1f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ def rss_mb() -> float:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--calls", type=int, default=1000)
     ap.add_argument("--shapes", type=int, default=40)
     ap.add_argument("--n-samples", type=int, default=20)
@@ -38,10 +40,14 @@ def main():
     classes = gj.datasets.CLASSES
     shapes = []
     for k in range(args.shapes):
-        art = gj.datasets.articulated_shape(classes[k % len(classes)], seed=int(rng.integers(1 << 30)))
+        art = gj.datasets.articulated_shape(
+            classes[k % len(classes)], seed=int(rng.integers(1 << 30))
+        )
         shapes.append(gj.load_shape(art.mask, n_vertices=int(rng.integers(120, 480))))
     sizes = sorted(s.n_vertices for s in shapes)
-    print(f"{len(shapes)} shapes, {sizes[0]}-{sizes[-1]} vertices; {args.calls} gromov_hausdorff calls, N = {args.n_samples}; MAX_PROGRAMS = {_jit.MAX_PROGRAMS}")
+    print(
+        f"{len(shapes)} shapes, {sizes[0]}-{sizes[-1]} vertices; {args.calls} gromov_hausdorff calls, N = {args.n_samples}; MAX_PROGRAMS = {_jit.MAX_PROGRAMS}"
+    )
     print("| calls | RSS MB | programs in memory | calls/s (last tenth) |")
     print("|---:|---:|---:|---:|")
     t0, done = time.perf_counter(), 0
@@ -50,7 +56,10 @@ def main():
         gj.gromov_hausdorff(shapes[i], shapes[j], n_samples=args.n_samples)
         if k % max(1, args.calls // 10) == 0:
             t1 = time.perf_counter()
-            print(f"| {k} | {rss_mb():.0f} | {_jit.programs_in_memory()} | {(k - done) / (t1 - t0):.1f} |", flush=True)
+            print(
+                f"| {k} | {rss_mb():.0f} | {_jit.programs_in_memory()} | {(k - done) / (t1 - t0):.1f} |",
+                flush=True,
+            )
             t0, done = t1, k
 
 

@@ -25,7 +25,9 @@ def rss_mb() -> float:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("folder")
     ap.add_argument("--shapes", type=int, default=80)
     ap.add_argument("--every", type=int, default=1, help="take every k-th file of the folder")
@@ -61,7 +63,11 @@ def main():
     pairwise._group_stacks = stacking
     paths = gj.datasets.image_paths(args.folder)[:: args.every][: args.shapes]
     t0 = time.perf_counter()
-    gj.pairwise_distances((gj.load_shape(p, n_vertices=args.n_vertices) for p in paths), n_samples=args.n_samples, progress=False)
+    gj.pairwise_distances(
+        (gj.load_shape(p, n_vertices=args.n_vertices) for p in paths),
+        n_samples=args.n_samples,
+        progress=False,
+    )
     mark(f"matrix done ({time.perf_counter() - t0:.0f} s)")
 
 

@@ -43,9 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import ot
+from _timing import median_time
 
 import gmds_jax as gj
-from _timing import median_time
 from gmds_jax.distances import gmds_options
 from gmds_jax.pairwise import _gh_chunk, _group_stacks, prepare_shapes
 
@@ -92,7 +92,9 @@ def pot_runner(Cs, ps, ia, ib):
     def run():
         out = []
         for i, j in zip(ia, ib):
-            T, log = ot.gromov.gromov_wasserstein(Cs[i], Cs[j], ps[i], ps[j], loss_fun="square_loss", log=True)
+            T, log = ot.gromov.gromov_wasserstein(
+                Cs[i], Cs[j], ps[i], ps[j], loss_fun="square_loss", log=True
+            )
             out.append((T, log["gw_dist"]))
         return out
 
@@ -109,7 +111,12 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
         os.makedirs(sub)
         for p in chosen:
             os.symlink(os.path.abspath(p), os.path.join(sub, os.path.basename(p)))
-        env = {**os.environ, "GMDS_JAX_COMPILATION_CACHE": os.path.join(tmp, "xla"), "GMDS_JAX_MESH_CACHE": os.path.join(tmp, "meshes"), "MPLBACKEND": "Agg"}
+        env = {
+            **os.environ,
+            "GMDS_JAX_COMPILATION_CACHE": os.path.join(tmp, "xla"),
+            "GMDS_JAX_MESH_CACHE": os.path.join(tmp, "meshes"),
+            "MPLBACKEND": "Agg",
+        }
         env.pop("JAX_COMPILATION_CACHE_DIR", None)
         # The command, in a fresh interpreter that reports its own peak RSS (kB) when done.
         runner = (
@@ -120,7 +127,17 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
         )
         rows = []
         for label in ("cold cache", "warm cache"):
-            cmd = [sys.executable, "-c", runner, "matrix", sub, "--out", os.path.join(tmp, "D.npy"), "--n-vertices", str(n_vertices)]
+            cmd = [
+                sys.executable,
+                "-c",
+                runner,
+                "matrix",
+                sub,
+                "--out",
+                os.path.join(tmp, "D.npy"),
+                "--n-vertices",
+                str(n_vertices),
+            ]
             t0 = time.perf_counter()
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
             peak = int(out.stderr.rsplit("peak_rss_kb", 1)[1].split()[0])
@@ -131,7 +148,9 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
         ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
         iu, ju = np.triu_indices(len(prepared), 1)
         t_pot = median_time(pot_runner(Cs, ps, iu, ju), repeats, warmup=False)
-    print(f"\n### Whole `gmds-jax matrix` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n")
+    print(
+        f"\n### Whole `gmds-jax matrix` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n"
+    )
     print("| run | wall s | peak RSS MB | POT exact GW on the same samples s | GMDS ÷ POT (time) |")
     print("|---|---|---|---|---|")
     for label, t, peak in rows:
@@ -139,7 +158,9 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--n-samples", type=int, nargs="+", default=[25, 50, 100, 200])
     ap.add_argument("--pairs", type=int, default=64)
     ap.add_argument("--pairs-large", type=int, default=8, help="pairs for N >= 100")
@@ -148,7 +169,11 @@ def main():
     ap.add_argument("--n-vertices", type=int, default=600)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--matrix-folder", default=None, help="also time whole `gmds-jax matrix` runs on this folder of images")
+    ap.add_argument(
+        "--matrix-folder",
+        default=None,
+        help="also time whole `gmds-jax matrix` runs on this folder of images",
+    )
     ap.add_argument("--matrix-shapes", type=int, default=30)
     ap.add_argument("--matrix-vertices", type=int, default=1000)
     args = ap.parse_args()
@@ -159,8 +184,10 @@ def main():
     iu, ju = np.triu_indices(K, 1)
     order = np.random.default_rng(args.seed).permutation(len(iu))
     opts = gmds_options("linf")
-    print(f"{K} built-in shapes ({', '.join(CLASSES)} × 4), ~{args.n_vertices} vertices; CPU: {jax.devices()[0]}, "
-          f"{jax.device_count()} device(s); POT {ot.__version__}; GMDS batch {args.batch_size}")
+    print(
+        f"{K} built-in shapes ({', '.join(CLASSES)} × 4), ~{args.n_vertices} vertices; CPU: {jax.devices()[0]}, "
+        f"{jax.device_count()} device(s); POT {ot.__version__}; GMDS batch {args.batch_size}"
+    )
 
     results = []
     for N in args.n_samples:
@@ -181,23 +208,46 @@ def main():
         prun = pot_runner(Cs, ps, ia, ib)
         pot = prun()
         t_pot = median_time(prun, args.repeats, warmup=False)
-        d_pot = np.array([discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0)) for (T, _), i, j in zip(pot, ia, ib)])
+        d_pot = np.array(
+            [
+                discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0))
+                for (T, _), i, j in zip(pot, ia, ib)
+            ]
+        )
         best = np.minimum(d_gmds, d_pot)
-        results.append(dict(N=N, P=P, t_gmds=t_gmds, t_gmds2=t_gmds2, t_first=t_first, t_pot=t_pot, d_gmds=d_gmds, d_pot=d_pot,
-                            ok_gmds=np.mean(d_gmds <= 1.05 * best), ok_pot=np.mean(d_pot <= 1.05 * best),
-                            gw=np.array([g for _, g in pot])))
-        print(f"  N={N}: {P} pairs done (first GMDS call incl. compile {t_first:.1f} s)", flush=True)
+        results.append(
+            dict(
+                N=N,
+                P=P,
+                t_gmds=t_gmds,
+                t_gmds2=t_gmds2,
+                t_first=t_first,
+                t_pot=t_pot,
+                d_gmds=d_gmds,
+                d_pot=d_pot,
+                ok_gmds=np.mean(d_gmds <= 1.05 * best),
+                ok_pot=np.mean(d_pot <= 1.05 * best),
+                gw=np.array([g for _, g in pot]),
+            )
+        )
+        print(
+            f"  N={N}: {P} pairs done (first GMDS call incl. compile {t_first:.1f} s)", flush=True
+        )
 
     print("\n### Throughput and quality (GH distortion ½·max dis, lower is better)\n")
-    print("| N | pairs | GMDS pairs/s | POT GW pairs/s | ratio GMDS ÷ POT | ratio, GMDS 2 threads | GMDS ms/pair | POT ms/pair "
-          "| GMDS compile s | median GH GMDS | median GH POT-map | GMDS within 5 % | POT within 5 % | GMDS < POT |")
+    print(
+        "| N | pairs | GMDS pairs/s | POT GW pairs/s | ratio GMDS ÷ POT | ratio, GMDS 2 threads | GMDS ms/pair | POT ms/pair "
+        "| GMDS compile s | median GH GMDS | median GH POT-map | GMDS within 5 % | POT within 5 % | GMDS < POT |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         g, p = r["P"] / r["t_gmds"], r["P"] / r["t_pot"]
-        print(f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {r['t_pot'] / r['t_gmds2']:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
-              f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {np.median(r['d_gmds']):.4f} | "
-              f"{np.median(r['d_pot']):.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
-              f"{100 * np.mean(r['d_gmds'] < r['d_pot']):.0f} % |")
+        print(
+            f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {r['t_pot'] / r['t_gmds2']:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
+            f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {np.median(r['d_gmds']):.4f} | "
+            f"{np.median(r['d_pot']):.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
+            f"{100 * np.mean(r['d_gmds'] < r['d_pot']):.0f} % |"
+        )
 
     # time per pair vs batch size (N = 50, or the first N given)
     N = 50 if 50 in args.n_samples else args.n_samples[0]

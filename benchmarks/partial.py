@@ -75,14 +75,20 @@ from gmds_jax.distances import (
 from gmds_jax.problems import sampled
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_DATA = os.environ.get("GMDS_DATA", os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data", "myth-tools")))
+DEFAULT_DATA = os.environ.get(
+    "GMDS_DATA", os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data", "myth-tools"))
+)
 
 
 def bar_pair(seed: int, n_vertices: int):
     """(quadruped, quadruped + bar, the row above which b's bar lies, in b's pixel frame)."""
     mask = datasets.articulated_shape("quadruped", seed=seed).mask
     barred, bar_row = datasets.with_bar(mask)
-    return gj.load_shape(mask, n_vertices=n_vertices), gj.load_shape(barred, n_vertices=n_vertices), bar_row
+    return (
+        gj.load_shape(mask, n_vertices=n_vertices),
+        gj.load_shape(barred, n_vertices=n_vertices),
+        bar_row,
+    )
 
 
 def unit_area(shape, n_samples):
@@ -137,7 +143,10 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
     ones = []
 
     def one_by_one():
-        ones[:] = [back(jax.block_until_ready(_solve_partial_result(Ab, Bb, s, opts, popts))) for s in singles]
+        ones[:] = [
+            back(jax.block_until_ready(_solve_partial_result(Ab, Bb, s, opts, popts)))
+            for s in singles
+        ]
 
     t0 = time.perf_counter()
     jax.block_until_ready(_solve_partial_result(Ab, Bb, singles[0], opts, popts))
@@ -183,11 +192,16 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
         row["n_bar"], row["bar_mass"] = int(onbar.sum()), float(q[onbar].sum())
         row["bar_partiality"] = row["bar_mass"] * float(B.area) / float(A.area + B.area)  # eq. 18
         row["bar_gmds"] = np.asarray(res.memberships_b)[:, onbar].mean(1)
-        row["bar_gmds1"] = np.array([float(np.asarray(r.memberships_b)[0][onbar].mean()) for r in ones])
+        row["bar_gmds1"] = np.array(
+            [float(np.asarray(r.memberships_b)[0][onbar].mean()) for r in ones]
+        )
         row["rest_gmds"] = np.asarray(res.memberships_b)[:, ~onbar].mean(1)
         row["bar_pot"] = np.array([T.sum(0)[onbar].sum() / q[onbar].sum() for T in Ts])
         row["rest_pot"] = np.array([T.sum(0)[~onbar].sum() / q[~onbar].sum() for T in Ts])
-    print(f"  {name}: done (sweep first call {first_sweep:.1f} s, single first call {first_single:.1f} s)", flush=True)
+    print(
+        f"  {name}: done (sweep first call {first_sweep:.1f} s, single first call {first_single:.1f} s)",
+        flush=True,
+    )
     return row
 
 
@@ -208,10 +222,21 @@ def print_test_cases(n_vertices: int):
           f"({on_bar.sum()} samples), rest of b {m_b[~on_bar].mean():.3f}, a {np.asarray(r.membership_a).mean():.3f}; "
           f"d_S = {float(r.salukwadze):.4f}")  # fmt: skip
     print(f"quadruped | star: d_S = {float(gj.partial_similarity(a, star).salukwadze):.4f}")
-    print(f"quadruped | itself: max ε = {float(np.max(gj.partial_similarity(a, a).epsilons)):.3g} px")
-    snake_mask, star_mask = (datasets.articulated_shape(c, seed=s).mask for c, s in (("snake", 3), ("star", 4)))
-    x, y, c = (gj.load_shape(m, n_vertices=n_vertices) for m in (snake_mask, star_mask, datasets.composite(snake_mask, star_mask)))
-    for name, (p, q) in {"snake | composite": (x, c), "star | composite": (y, c), "snake | star": (x, y)}.items():
+    print(
+        f"quadruped | itself: max ε = {float(np.max(gj.partial_similarity(a, a).epsilons)):.3g} px"
+    )
+    snake_mask, star_mask = (
+        datasets.articulated_shape(c, seed=s).mask for c, s in (("snake", 3), ("star", 4))
+    )
+    x, y, c = (
+        gj.load_shape(m, n_vertices=n_vertices)
+        for m in (snake_mask, star_mask, datasets.composite(snake_mask, star_mask))
+    )
+    for name, (p, q) in {
+        "snake | composite": (x, c),
+        "star | composite": (y, c),
+        "snake | star": (x, y),
+    }.items():
         rr = gj.partial_similarity(p, q)
         diam = max(float(p.diameter), float(q.diameter))
         print(f"{name}: d_S = {float(rr.salukwadze):.4f}, ε(0) / max diameter = {float(rr.epsilons[0]) / diam:.3f}, "
@@ -219,19 +244,37 @@ def print_test_cases(n_vertices: int):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=3, help="warm repeats of the gmds_jax timings (median)")
-    ap.add_argument("--pot-repeats", type=int, default=10, help="repeats of the POT timings (median)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="warm repeats of the gmds_jax timings (median)"
+    )
+    ap.add_argument(
+        "--pot-repeats", type=int, default=10, help="repeats of the POT timings (median)"
+    )
     ap.add_argument("--n-samples", type=int, default=50)
     ap.add_argument("--n-vertices", type=int, default=450, help="mesh size of the quadruped pair")
-    ap.add_argument("--n-vertices-data", type=int, default=600, help="mesh size of the myth-tools shapes")
-    ap.add_argument("--data", default=DEFAULT_DATA, help="myth-tools folder ('' to skip; skipped when absent)")
+    ap.add_argument(
+        "--n-vertices-data", type=int, default=600, help="mesh size of the myth-tools shapes"
+    )
+    ap.add_argument(
+        "--data", default=DEFAULT_DATA, help="myth-tools folder ('' to skip; skipped when absent)"
+    )
     ap.add_argument("--lambdas", type=float, nargs="+", default=list(DEFAULT_LAMBDAS))
     ap.add_argument("--seed", type=int, default=10, help="pose of the quadruped")
-    ap.add_argument("--bar-scale", choices=("unit", "common"), default="unit",
-                    help="bar pair: each shape at unit area (default), or both scaled by the quadruped's unit-area factor")
-    ap.add_argument("--test-cases", action=argparse.BooleanOptionalAction, default=True,
-                    help="also print the figures of the test cases (bar, star, itself, snake/star composite)")
+    ap.add_argument(
+        "--bar-scale",
+        choices=("unit", "common"),
+        default="unit",
+        help="bar pair: each shape at unit area (default), or both scaled by the quadruped's unit-area factor",
+    )
+    ap.add_argument(
+        "--test-cases",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also print the figures of the test cases (bar, star, itself, snake/star composite)",
+    )
     args = ap.parse_args()
     lams = sorted({float(x) for x in args.lambdas})
     if args.repeats < 1 or args.pot_repeats < 1:
@@ -243,28 +286,49 @@ def main():
           f"{len(lams)} λ = {lams}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")  # fmt: skip
     rows = []
     a, b, top = bar_pair(args.seed, args.n_vertices)
-    rows.append(run_pair("quadruped | quadruped+bar", a, b, args, lams, onbar_y=top, common_scale=args.bar_scale == "common"))
+    rows.append(
+        run_pair(
+            "quadruped | quadruped+bar",
+            a,
+            b,
+            args,
+            lams,
+            onbar_y=top,
+            common_scale=args.bar_scale == "common",
+        )
+    )
     data = args.data
     if data and os.path.isdir(data):
-        load = {k: gj.load_shape(os.path.join(data, f"{k}.png"), n_vertices=args.n_vertices_data) for k in ("man1", "horse1", "centaur1")}
+        load = {
+            k: gj.load_shape(os.path.join(data, f"{k}.png"), n_vertices=args.n_vertices_data)
+            for k in ("man1", "horse1", "centaur1")
+        }
         rows.append(run_pair("man1 | centaur1", load["man1"], load["centaur1"], args, lams))
         rows.append(run_pair("horse1 | centaur1", load["horse1"], load["centaur1"], args, lams))
     else:
         print(f"  (myth-tools pairs skipped: no folder {data!r})")
     L = len(lams)
 
-    print(f"\n### Time (s; gmds_jax warm = median of {args.repeats}, POT = median of {args.pot_repeats}; "
-          f"load average now {os.getloadavg()[0]:.2f})\n")
-    print("| pair | vertices (bucket) | gmds sweep warm | sweep compile | one-by-one warm (L calls) | single compile "
-          "| sweep ÷ one-by-one | POT L calls | POT ms/call | gmds sweep ÷ POT |")
+    print(
+        f"\n### Time (s; gmds_jax warm = median of {args.repeats}, POT = median of {args.pot_repeats}; "
+        f"load average now {os.getloadavg()[0]:.2f})\n"
+    )
+    print(
+        "| pair | vertices (bucket) | gmds sweep warm | sweep compile | one-by-one warm (L calls) | single compile "
+        "| sweep ÷ one-by-one | POT L calls | POT ms/call | gmds sweep ÷ POT |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['name']} | {r['V'][0]}, {r['V'][1]} ({r['Vb'][0]}, {r['Vb'][1]}) | {r['t_sweep']:.2f} | {r['c_sweep']:.1f} | "
-              f"{r['t_ones']:.2f} | {r['c_single']:.1f} | {r['t_sweep'] / r['t_ones']:.2f} | {r['t_pot']:.3f} | "
-              f"{1e3 * r['t_pot'] / L:.1f} | {r['t_sweep'] / r['t_pot']:.0f} |")
+        print(
+            f"| {r['name']} | {r['V'][0]}, {r['V'][1]} ({r['Vb'][0]}, {r['Vb'][1]}) | {r['t_sweep']:.2f} | {r['c_sweep']:.1f} | "
+            f"{r['t_ones']:.2f} | {r['c_single']:.1f} | {r['t_sweep'] / r['t_ones']:.2f} | {r['t_pot']:.3f} | "
+            f"{1e3 * r['t_pot'] / L:.1f} | {r['t_sweep'] / r['t_pot']:.0f} |"
+        )
 
     for r in rows:
-        print(f"\n### {r['name']}: frontier ({r['scale']}; diameters {r['diam'][0]:.3f}, {r['diam'][1]:.3f})\n")
+        print(
+            f"\n### {r['name']}: frontier ({r['scale']}; diameters {r['diam'][0]:.3f}, {r['diam'][1]:.3f})\n"
+        )
         bar = "n_bar" in r
         head = "| λ | POT m | ε sweep | partiality sweep | ε one-by-one | partiality one-by-one | POT ε crisp |"
         if bar:
@@ -283,8 +347,10 @@ def main():
               f"points = {r['sal1']:.4f}; sweep frontier non-increasing: {r['monotone']}; "
               f"one-by-one ε / sweep ε (mean over λ > 0) = {np.mean(r['eps1'][1:] / r['eps'][1:]):.3f}")  # fmt: skip
         if bar:
-            print(f"Bar: {r['n_bar']} of {args.n_samples} samples of b, measure {r['bar_mass']:.3f} of b "
-                  f"(gmds_jax can leave it out from λ ≈ {r['bar_partiality']:.3f}, POT from λ ≈ {r['bar_mass']:.3f}).")
+            print(
+                f"Bar: {r['n_bar']} of {args.n_samples} samples of b, measure {r['bar_mass']:.3f} of b "
+                f"(gmds_jax can leave it out from λ ≈ {r['bar_partiality']:.3f}, POT from λ ≈ {r['bar_mass']:.3f})."
+            )
             k = r["k"]
             print(f"  bar mean membership at the Salukwadze point (λ = {r['lams'][k]:.3f}): gmds_jax {r['bar_gmds'][k]:.2f}; "
                   f"POT transported fraction at m = {r['masses'][k]:.3f}: {r['bar_pot'][k]:.2f}")  # fmt: skip

@@ -65,7 +65,9 @@ def list_images(root, n_classes=None, per_class=None):
                 warnings.warn(str(e))
                 continue
             by_class[c].append((k, p))
-    classes = sorted(by_class, key=lambda c: (c[0], c[1]) if isinstance(c[1], int) else (c[0], 10**9, c[1]))
+    classes = sorted(
+        by_class, key=lambda c: (c[0], c[1]) if isinstance(c[1], int) else (c[0], 10**9, c[1])
+    )
     classes = classes[:n_classes] if n_classes else classes
     out = []
     for c in classes:
@@ -84,7 +86,9 @@ def gw_matrix(prepared):
     K = len(prepared)
     D = np.zeros((K, K))
     for i, j in zip(*np.triu_indices(K, 1)):
-        _, log = ot.gromov.gromov_wasserstein(Cs[i], Cs[j], ps[i], ps[j], loss_fun="square_loss", log=True)
+        _, log = ot.gromov.gromov_wasserstein(
+            Cs[i], Cs[j], ps[i], ps[j], loss_fun="square_loss", log=True
+        )
         D[i, j] = log["gw_dist"]
     return np.maximum(D, D.T)
 
@@ -97,14 +101,21 @@ def ott_matrix(prepared, epsilon: float, batch: int = 64):
     from ott.solvers.linear import sinkhorn
     from ott.solvers.quadratic import gromov_wasserstein
 
-    solver = gromov_wasserstein.GromovWasserstein(sinkhorn.Sinkhorn(), epsilon=epsilon, relative_epsilon="mean")
+    solver = gromov_wasserstein.GromovWasserstein(
+        sinkhorn.Sinkhorn(), epsilon=epsilon, relative_epsilon="mean"
+    )
     Cs = jnp.stack([jnp.asarray(x.sample_geodesics(), jnp.float32) for x in prepared])
     ws = jnp.stack([jnp.asarray(x.measure / x.measure.sum(), jnp.float32) for x in prepared])
 
     @jax.jit
     def chunk(ia, ib):
         def one(i, j):
-            problem = quadratic_problem.QuadraticProblem(geometry.Geometry(cost_matrix=Cs[i]), geometry.Geometry(cost_matrix=Cs[j]), a=ws[i], b=ws[j])
+            problem = quadratic_problem.QuadraticProblem(
+                geometry.Geometry(cost_matrix=Cs[i]),
+                geometry.Geometry(cost_matrix=Cs[j]),
+                a=ws[i],
+                b=ws[j],
+            )
             return solver(problem).primal_cost
 
         return jax.vmap(one)(ia, ib)
@@ -129,18 +140,34 @@ def timed(fn):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", required=True)
     ap.add_argument("--classes", type=int, default=None)
     ap.add_argument("--per-class", type=int, default=None)
     ap.add_argument("--n-vertices", type=int, default=600)
     ap.add_argument("--n-samples", type=int, default=50)
     ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--lp", type=float, nargs="*", default=[2.0], help="exponents of the L_p GH rows (default 2)")
-    ap.add_argument("--ott-eps", type=float, nargs="*", default=[5e-3, 2e-2, 5e-2], help="relative ε of the OTT rows")
+    ap.add_argument(
+        "--lp",
+        type=float,
+        nargs="*",
+        default=[2.0],
+        help="exponents of the L_p GH rows (default 2)",
+    )
+    ap.add_argument(
+        "--ott-eps",
+        type=float,
+        nargs="*",
+        default=[5e-3, 2e-2, 5e-2],
+        help="relative ε of the OTT rows",
+    )
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
-    ap.add_argument("--save", metavar="DIR", help="also write each matrix (and the labels) there as .npy")
+    ap.add_argument(
+        "--save", metavar="DIR", help="also write each matrix (and the labels) there as .npy"
+    )
     args = ap.parse_args()
 
     items = list_images(args.data, args.classes, args.per_class)
@@ -155,17 +182,23 @@ def main():
     t_load = time.perf_counter() - t0
     labels = np.array(labels)
     n_cls = len(np.unique(labels))
-    print(f"{args.data}: {len(shapes)} shapes ({len(items) - len(shapes)} skipped), {n_cls} classes; "
-          f"load + geodesics {t_load:.1f} s; n_vertices={args.n_vertices}, n_samples={args.n_samples}")
+    print(
+        f"{args.data}: {len(shapes)} shapes ({len(items) - len(shapes)} skipped), {n_cls} classes; "
+        f"load + geodesics {t_load:.1f} s; n_vertices={args.n_vertices}, n_samples={args.n_samples}"
+    )
 
     rows = []
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
-    (D_gh, L_gh), t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", lower_bounds=True, **run))
+    (D_gh, L_gh), t = timed(
+        lambda: gj.pairwise_distances(shapes, kind="gh", lower_bounds=True, **run)
+    )
     rows.append(("GMDS GH L∞ (gmds_jax)", D_gh, t))
     for p in args.lp:
         D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **run))
         rows.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", D, t))
-    D_cf, t = timed(lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False))
+    D_cf, t = timed(
+        lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False)
+    )
     rows.append(("canonical forms (gmds_jax)", D_cf, t))
     prepared, t_prep = timed(lambda: prepare_shapes(shapes, args.n_samples, "area"))
     D_gw = None
@@ -183,21 +216,32 @@ def main():
         np.save(os.path.join(args.save, "labels.npy"), labels)
         np.save(os.path.join(args.save, "gh_lower_bounds.npy"), L_gh)
         for name, D, _ in rows:
-            np.save(os.path.join(args.save, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy"), D)
+            np.save(
+                os.path.join(
+                    args.save, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy"
+                ),
+                D,
+            )
     print()
     print("| method | NN accuracy | bull's eye | mAP | seconds (incl. compile) | per pair |")
     print("|---|---|---|---|---|---|")
     for name, D, t in rows:
         score = gj.metrics.evaluate(D, labels)
-        print(f"| {name} | {score['nn']:.3f} | {score['bulls_eye']:.3f} | {score['mean_average_precision']:.3f} | {t:.1f} | {t / (K * (K - 1) / 2) * 1e3:.1f} ms |")
+        print(
+            f"| {name} | {score['nn']:.3f} | {score['bulls_eye']:.3f} | {score['mean_average_precision']:.3f} | {t:.1f} | {t / (K * (K - 1) / 2) * 1e3:.1f} ms |"
+        )
     iu = np.triu_indices(K, 1)
     assert np.all(L_gh[iu] <= D_gh[iu]), "a lower bound above its distance"
     positive = D_gh[iu] > 0  # (identical files are at distance 0: no gap to state)
     gap = (D_gh[iu] - L_gh[iu])[positive] / D_gh[iu][positive]
-    print(f"\nGH L∞ certified gap (d − lower bound)/d over {len(gap)} pairs (d > 0; {np.sum(~positive)} at d = 0): "
-          f"median {np.median(gap):.3f}, quartiles {np.quantile(gap, 0.25):.3f}-{np.quantile(gap, 0.75):.3f}, min {gap.min():.3f}")
+    print(
+        f"\nGH L∞ certified gap (d − lower bound)/d over {len(gap)} pairs (d > 0; {np.sum(~positive)} at d = 0): "
+        f"median {np.median(gap):.3f}, quartiles {np.quantile(gap, 0.25):.3f}-{np.quantile(gap, 0.75):.3f}, min {gap.min():.3f}"
+    )
     same = (labels[iu[0]] == labels[iu[1]])[positive]
-    print(f"  same class: median {np.median(gap[same]):.3f}; different classes: median {np.median(gap[~same]):.3f}")
+    print(
+        f"  same class: median {np.median(gap[same]):.3f}; different classes: median {np.median(gap[~same]):.3f}"
+    )
     if D_gw is not None:
         r = np.corrcoef(D_gh[iu], D_gw[iu])[0, 1]
         print(f"Pearson correlation of GH and GW over pairs: {r:.3f}")

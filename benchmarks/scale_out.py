@@ -40,9 +40,24 @@ def _links(folder: str, shapes: int, every: int, into: str) -> None:
 def seconds_to_first_chunk(folder: str, cache: str, out: str, extra=()) -> float:
     """Seconds from starting ``gmds-jax matrix`` until it reports solved pairs (then it is
     stopped)."""
-    argv = [sys.executable, "-u", "-m", "gmds_jax", "matrix", folder, "--out", out, "--cache", cache, "--no-resume", *extra]
+    argv = [
+        sys.executable,
+        "-u",
+        "-m",
+        "gmds_jax",
+        "matrix",
+        folder,
+        "--out",
+        out,
+        "--cache",
+        cache,
+        "--no-resume",
+        *extra,
+    ]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, bufsize=1)
+    proc = subprocess.Popen(
+        argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, bufsize=1
+    )
     buffer = ""
     try:
         while True:
@@ -82,7 +97,9 @@ DEVICES = textwrap.dedent(
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("folder")
     ap.add_argument("--shapes", type=int, default=200)
     ap.add_argument("--every", type=int, default=5)
@@ -98,14 +115,28 @@ def main():
         first = seconds_to_first_chunk(folder, cache, out)
         again = [seconds_to_first_chunk(folder, cache, out) for _ in range(args.repeats)]
         second = statistics.median(again)
-        print(f"start-up, {args.shapes} shapes (every {args.every}th of {args.folder}), seconds to the first solved chunk:")
+        print(
+            f"start-up, {args.shapes} shapes (every {args.every}th of {args.folder}), seconds to the first solved chunk:"
+        )
         print(f"| first run (empty shape cache) | {first:.1f} s |")
         print(f"| second run (cache warm), median of {args.repeats} | {second:.1f} s |")
         print(f"ratio first / second: {first / second:.1f}")
         if not args.no_devices:
             env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-            argv = [sys.executable, "-c", DEVICES, args.folder, str(args.every), str(args.device_shapes), cache, str(args.repeats)]
-            print(subprocess.run(argv, env=env, capture_output=True, text=True, check=True).stdout, end="")
+            argv = [
+                sys.executable,
+                "-c",
+                DEVICES,
+                args.folder,
+                str(args.every),
+                str(args.device_shapes),
+                cache,
+                str(args.repeats),
+            ]
+            print(
+                subprocess.run(argv, env=env, capture_output=True, text=True, check=True).stdout,
+                end="",
+            )
 
 
 if __name__ == "__main__":

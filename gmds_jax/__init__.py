@@ -7,15 +7,31 @@ IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial simila
 from . import datasets, metrics
 from ._cache import configure_compilation_cache
 from ._memory import release_freed_arrays
-from .distances import GHResult, ParetoResult, canonical_form, canonical_forms_distance, gromov_hausdorff, partial_similarity, smooth_distance
-from .geometry import DEFAULT_METHOD, METHODS, Shape, farthest_point_sampling, geodesic_matrix, voronoi_areas, voronoi_cells
+from .distances import (
+    GHResult,
+    ParetoResult,
+    canonical_form,
+    canonical_forms_distance,
+    gromov_hausdorff,
+    partial_similarity,
+    smooth_distance,
+)
+from .geometry import (
+    DEFAULT_METHOD,
+    METHODS,
+    Shape,
+    farthest_point_sampling,
+    geodesic_matrix,
+    voronoi_areas,
+    voronoi_cells,
+)
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, sampled
-from .store import PreparedShapes
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
+from .store import PreparedShapes
 
 __version__ = "0.1.0"
 

@@ -58,7 +58,10 @@ def configure_compilation_cache() -> str | None:
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as err:  # e.g. a read-only home: run without the cache
-        warnings.warn(f"gmds_jax: compilation cache disabled, cannot create {path}: {err.strerror}", stacklevel=2)
+        warnings.warn(
+            f"gmds_jax: compilation cache disabled, cannot create {path}: {err.strerror}",
+            stacklevel=2,
+        )
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)

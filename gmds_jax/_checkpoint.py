@@ -44,11 +44,17 @@ class ChunkStore:
         if not os.path.exists(path):
             return None
         try:
-            with open(path, "rb") as fh, np.load(fh) as z:  # our handle: closed even when np.load fails
+            # our handle: closed even when np.load fails
+            with open(path, "rb") as fh, np.load(fh) as z:
                 stored_rows, stored_cols, values = z["rows"], z["cols"], z["values"]
         except Exception:  # truncated or corrupt (atomic writes make this rare): recompute
             return None
-        if not (np.array_equal(stored_rows, rows) and np.array_equal(stored_cols, cols) and values.shape[:1] == rows.shape and np.all(np.isfinite(values))):
+        if not (
+            np.array_equal(stored_rows, rows)
+            and np.array_equal(stored_cols, cols)
+            and values.shape[:1] == rows.shape
+            and np.all(np.isfinite(values))
+        ):
             return None
         return values
 

@@ -25,7 +25,9 @@ def float_dtype(dtype) -> np.dtype:
     except TypeError as err:
         raise ValueError(f"dtype must be float32 or float64, got {dtype!r}") from err
     if dt not in (np.float32, np.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dt.name} (geodesic distances need a float type of at least 32 bits)")
+        raise ValueError(
+            f"dtype must be float32 or float64, got {dt.name} (geodesic distances need a float type of at least 32 bits)"
+        )
     if dt == np.float64 and not jax.config.jax_enable_x64:
         if not _warned_x64:
             _warned_x64 = True
@@ -42,7 +44,11 @@ def positive_int(value, name: str, minimum: int = 1) -> int:
     or floats), or ``ValueError`` naming the argument."""
     if isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be an integer, got {value!r}")
-    if isinstance(value, (jax.Array, np.ndarray)) and value.ndim == 0 and np.issubdtype(value.dtype, np.integer):
+    if (
+        isinstance(value, (jax.Array, np.ndarray))
+        and value.ndim == 0
+        and np.issubdtype(value.dtype, np.integer)
+    ):
         value = int(value)
     if not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
@@ -53,7 +59,9 @@ def positive_int(value, name: str, minimum: int = 1) -> int:
 
 def finite_number(value, name: str) -> float:
     """``value`` as a finite float (ints and floats, not strings or bools), or ``ValueError``."""
-    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
         raise ValueError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
     value = float(value)
     if not math.isfinite(value):

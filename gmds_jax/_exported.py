@@ -84,6 +84,7 @@ class ExportedCache:
 
         static, leaves, treedef, key = self._bind(args, kwargs)
         if key not in self._compiled:
+
             def compile_():
                 flat, out_tree = self._call_for(key, static, treedef, leaves)
                 return flat.lower(*leaves).compile(), out_tree
@@ -96,7 +97,9 @@ class ExportedCache:
         static, leaves, treedef, key = self._bind(args, kwargs)
         warmed = self._compiled.get(key)
         home = {jax.local_devices()[0]}  # where ``warm`` compiled
-        if warmed is not None and all(x.devices() == home for x in leaves if isinstance(x, jax.Array)):
+        if warmed is not None and all(
+            x.devices() == home for x in leaves if isinstance(x, jax.Array)
+        ):
             try:
                 compiled, out_tree = warmed.result()
                 return jax.tree.unflatten(out_tree, compiled(*leaves))
@@ -152,4 +155,7 @@ class ExportedCache:
         except Exception as err:  # an unwritable cache costs only the next process's tracing
             if tmp is not None and os.path.exists(tmp):
                 os.remove(tmp)
-            warnings.warn(f"gmds_jax: could not store a traced program in {os.path.dirname(path)}: {err}", stacklevel=3)
+            warnings.warn(
+                f"gmds_jax: could not store a traced program in {os.path.dirname(path)}: {err}",
+                stacklevel=3,
+            )

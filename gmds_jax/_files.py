@@ -44,7 +44,9 @@ def check_output_path(path, what: str = "output", suffixes: tuple[str, ...] | No
         raise ValueError(f"{what} {path!r} is a directory; give a file name")
     ext = os.path.splitext(path)[1].lower().lstrip(".")
     if suffixes is not None and ext and ext not in suffixes:
-        raise ValueError(f"{what} {path!r}: unsupported file type .{ext}; use one of {', '.join('.' + s for s in suffixes)}")
+        raise ValueError(
+            f"{what} {path!r}: unsupported file type .{ext}; use one of {', '.join('.' + s for s in suffixes)}"
+        )
     check_output_folder(os.path.dirname(os.path.abspath(path)), what, path)
     return path
 
@@ -65,7 +67,9 @@ def check_output_folder(folder, what: str = "output folder", named: str | None =
         with tempfile.TemporaryFile(dir=existing):
             pass
     except OSError as err:
-        raise ValueError(f"{what} {named!r}: cannot write in {existing!r} ({err.strerror})") from None
+        raise ValueError(
+            f"{what} {named!r}: cannot write in {existing!r} ({err.strerror})"
+        ) from None
     return folder
 
 

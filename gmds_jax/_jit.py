@@ -80,7 +80,9 @@ class _Jitted:
 
     def _programs(self) -> list:
         jitted = [self._jitted] if self._jitted is not None else []
-        return jitted + ([call for call, _ in self._exported.calls()] if self._exported is not None else [])
+        return jitted + (
+            [call for call, _ in self._exported.calls()] if self._exported is not None else []
+        )
 
     def warm(self, *args, **kwargs) -> None:
         """Compile for these (abstract) arguments in the background (``ExportedCache.warm``);
@@ -94,7 +96,9 @@ class _Jitted:
 
 def programs_in_memory() -> int:
     """Compiled programs currently held by the solvers' entry points."""
-    jitted = sum(p._cache_size() for f in _ENTRY_POINTS for p in f._programs() if hasattr(p, "_cache_size"))
+    jitted = sum(
+        p._cache_size() for f in _ENTRY_POINTS for p in f._programs() if hasattr(p, "_cache_size")
+    )
     return jitted + sum(f._exported.n_warmed() for f in _ENTRY_POINTS if f._exported is not None)
 
 

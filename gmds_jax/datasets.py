@@ -14,7 +14,16 @@ import os
 
 import numpy as np
 
-__all__ = ["CLASSES", "ArticulatedShape", "articulated_shape", "make_dataset", "correspondence", "with_bar", "composite", "image_paths"]
+__all__ = [
+    "CLASSES",
+    "ArticulatedShape",
+    "articulated_shape",
+    "make_dataset",
+    "correspondence",
+    "with_bar",
+    "composite",
+    "image_paths",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,9 +37,14 @@ class _Part:
     offset: float = 0.0  # across the parent's axis (fraction of its half width)
 
 
-def _limb(parent, first, length=1.3, width=0.42, rest=0.0, swing=35.0, attach=1.0, offset=0.0, bend=45.0):
+def _limb(
+    parent, first, length=1.3, width=0.42, rest=0.0, swing=35.0, attach=1.0, offset=0.0, bend=45.0
+):
     """Two-segment limb: (upper, lower), lower attached at the upper's tip."""
-    return [_Part(parent, length, width, rest, swing, attach, offset), _Part(first, length * 0.9, width * 0.9, 0.0, bend)]
+    return [
+        _Part(parent, length, width, rest, swing, attach, offset),
+        _Part(first, length * 0.9, width * 0.9, 0.0, bend),
+    ]
 
 
 def _classes() -> dict[str, list[_Part]]:
@@ -38,22 +52,45 @@ def _classes() -> dict[str, list[_Part]]:
     human += _limb(0, 2, rest=115, swing=30, attach=0.9, offset=0.55)
     human += _limb(0, 4, rest=-115, swing=30, attach=0.9, offset=-0.55)
     human += _limb(0, 6, length=1.5, width=0.5, rest=170, swing=8, attach=0.08, offset=0.5, bend=35)
-    human += _limb(0, 8, length=1.5, width=0.5, rest=-170, swing=8, attach=0.08, offset=-0.5, bend=35)
+    human += _limb(
+        0, 8, length=1.5, width=0.5, rest=-170, swing=8, attach=0.08, offset=-0.5, bend=35
+    )
     quad = [_Part(-1, 3.0, 1.0, 0, 0), _Part(0, 1.1, 0.55, 45, 25)]
     for k, at in enumerate((0.12, 0.88)):
-        quad += _limb(0, 2 + 2 * k, length=1.1, width=0.4, rest=-90, swing=20, attach=at, offset=-0.6, bend=35)
+        quad += _limb(
+            0, 2 + 2 * k, length=1.1, width=0.4, rest=-90, swing=20, attach=at, offset=-0.6, bend=35
+        )
     quad += [_Part(0, 1.0, 0.3, 200, 25, 0.0, 0.2)]
     star = [_Part(-1, 1.2, 1.2, 0, 0)]
     for k in range(5):
         star += _limb(0, 1 + 2 * k, length=1.4, width=0.38, rest=72 * k, swing=12, bend=40)
     tongs = [_Part(-1, 0.8, 0.8, 0, 0)]
     tongs += _limb(0, 1, length=1.8, width=0.36, rest=25, swing=8, attach=0.8, offset=0.6, bend=20)
-    tongs += _limb(0, 3, length=1.8, width=0.36, rest=-25, swing=8, attach=0.8, offset=-0.6, bend=20)
+    tongs += _limb(
+        0, 3, length=1.8, width=0.36, rest=-25, swing=8, attach=0.8, offset=-0.6, bend=20
+    )
     snake = [_Part(-1, 1.1, 0.5, 0, 0)] + [_Part(k, 1.1, 0.5, 0, 35) for k in range(5)]
     antler = [_Part(-1, 3.0, 0.6, 0, 0)]
     for k, (at, side) in enumerate(((0.45, 1), (0.75, -1), (1.0, 1))):
-        antler += _limb(0, 1 + 2 * k, length=0.9, width=0.34, rest=50 * side, swing=15, attach=at, offset=0.4 * side, bend=35)
-    return {"human": human, "quadruped": quad, "star": star, "tongs": tongs, "snake": snake, "antler": antler}
+        antler += _limb(
+            0,
+            1 + 2 * k,
+            length=0.9,
+            width=0.34,
+            rest=50 * side,
+            swing=15,
+            attach=at,
+            offset=0.4 * side,
+            bend=35,
+        )
+    return {
+        "human": human,
+        "quadruped": quad,
+        "star": star,
+        "tongs": tongs,
+        "snake": snake,
+        "antler": antler,
+    }
 
 
 _PARTS = _classes()
@@ -147,7 +184,12 @@ def articulated_shape(
     parts = _PARTS[class_name]
     outlines = [_part_outline(p, neck if p.parent >= 0 else 1.0) for p in parts]
     # One pixel scale per class (from the rest pose), so all poses are isometric part by part.
-    rest = np.concatenate([_apply(T, o) for T, o in zip(_pose_transforms(parts, np.array([p.rest for p in parts])), outlines)])
+    rest = np.concatenate(
+        [
+            _apply(T, o)
+            for T, o in zip(_pose_transforms(parts, np.array([p.rest for p in parts])), outlines)
+        ]
+    )
     s = size / float(np.max(rest.max(0) - rest.min(0)))
     for _ in range(max_tries):
         angles = np.array([p.rest + rng.uniform(-p.swing, p.swing) for p in parts])
@@ -180,7 +222,9 @@ def articulated_shape(
         if not np.all(labels[mask] >= 0):
             _, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
             labels = np.where(mask, labels[ri, ci], -1)
-        return ArticulatedShape(mask, labels, np.einsum("ij,kjl->kil", to_px, T), class_name, angles)
+        return ArticulatedShape(
+            mask, labels, np.einsum("ij,kjl->kil", to_px, T), class_name, angles
+        )
     raise RuntimeError(f"no collision-free pose of {class_name!r} in {max_tries} tries")
 
 
@@ -227,11 +271,15 @@ def correspondence(a: ArticulatedShape, b: ArticulatedShape, points_a: np.ndarra
     r = np.clip(np.rint(pts[:, 1]).astype(int), 0, a.mask.shape[0] - 1)
     c = np.clip(np.rint(pts[:, 0]).astype(int), 0, a.mask.shape[1] - 1)
     part = a.labels[ri[r, c], ci[r, c]]
-    local = np.einsum("nij,nj->ni", np.linalg.inv(a.transforms[part]), np.c_[pts, np.ones(len(pts))])
+    local = np.einsum(
+        "nij,nj->ni", np.linalg.inv(a.transforms[part]), np.c_[pts, np.ones(len(pts))]
+    )
     return np.einsum("nij,nj->ni", b.transforms[part], local)[:, :2]
 
 
-def with_bar(mask: np.ndarray, length_fraction: float = 0.7, width: int = 7) -> tuple[np.ndarray, int]:
+def with_bar(
+    mask: np.ndarray, length_fraction: float = 0.7, width: int = 7
+) -> tuple[np.ndarray, int]:
     """The silhouette with an extra part: a straight bar ``width`` pixels wide and
     ``length_fraction`` × the mask's height long, attached upwards at its highest pixel (the
     image is padded on top).  Returns the new mask and the row above which the bar lies (the

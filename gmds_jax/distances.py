@@ -22,9 +22,16 @@ from ._jit import jit
 from .geometry.mesh import Shape
 from .losses import check_loss
 from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
-from .solvers.embedding import MeshPoints, points_xy
 from .solvers.bounds import gh_lower_bound
-from .solvers.gh import GHSolution, GMDSOptions, correspondence_tables, distortions, mean_distortion, solve_gh
+from .solvers.embedding import MeshPoints, points_xy
+from .solvers.gh import (
+    GHSolution,
+    GMDSOptions,
+    correspondence_tables,
+    distortions,
+    mean_distortion,
+    solve_gh,
+)
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
@@ -59,7 +66,9 @@ class _PairMaps(eqx.Module):
     def swapped(self):
         """The same result seen from (b, a): its a/b and f/g fields exchanged."""
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return dataclasses.replace(self, **{_MIRRORED[k]: v for k, v in values.items() if k in _MIRRORED})
+        return dataclasses.replace(
+            self, **{_MIRRORED[k]: v for k, v in values.items() if k in _MIRRORED}
+        )
 
 
 def _pair_maps(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints) -> dict:
@@ -108,7 +117,9 @@ _MIRRORED_PAIRS = (
 _MIRRORED = {**dict(_MIRRORED_PAIRS), **{b: a for a, b in _MIRRORED_PAIRS}}
 
 
-def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs) -> GMDSOptions:
+def gmds_options(
+    loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs
+) -> GMDSOptions:
     """Validated ``GMDSOptions`` (see its docstring for the fields)."""
     p = None if p is None else finite_number(p, "p")
     eps = None if eps is None else finite_number(eps, "eps")
@@ -116,27 +127,37 @@ def gmds_options(loss: str = "linf", *, p: float | None = None, eps: float | Non
     defaults = {f.name: f.default for f in dataclasses.fields(GMDSOptions)}
     unknown = set(kwargs) - set(defaults)
     if unknown:
-        raise ValueError(f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(set(defaults) - {'loss', 'p', 'eps'})}")
-    return GMDSOptions(loss=loss, p=2.0 if p is None else p, eps=1.0 if eps is None else eps, **kwargs)  # validates itself
+        raise ValueError(
+            f"unknown GMDS option(s) {sorted(unknown)}; known: {sorted(set(defaults) - {'loss', 'p', 'eps'})}"
+        )
+    return GMDSOptions(
+        loss=loss, p=2.0 if p is None else p, eps=1.0 if eps is None else eps, **kwargs
+    )  # validates itself
 
 
 def check_dtypes(*shapes) -> None:
     """Raise ``ValueError`` when shapes mix dtypes (checked before any computation)."""
     dtypes = {str(x.geodesics.dtype) for x in shapes if hasattr(x, "geodesics")}
     if len(dtypes) > 1:
-        raise ValueError(f"the shapes have different dtypes ({', '.join(sorted(dtypes))}); load all with the same dtype")
+        raise ValueError(
+            f"the shapes have different dtypes ({', '.join(sorted(dtypes))}); load all with the same dtype"
+        )
 
 
 def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
     n_samples = positive_int(n_samples, "n_samples", 3)
     if isinstance(x, Sampled):
         if x.n_samples != n_samples:
-            raise ValueError(f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}")
+            raise ValueError(
+                f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}"
+            )
         D = np.asarray(x.geodesics)  # ``sampled`` checks Shapes
         check_distance_matrix(D, x.vertices.shape[0], "a prepared shape's geodesic matrix")
         return x
     if not isinstance(x, Shape):
-        raise TypeError(f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}")
+        raise TypeError(
+            f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}"
+        )
     return sampled(x, n_samples, scale=scale)
 
 
@@ -179,7 +200,16 @@ def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:
     return GHResult(**_solve_fields(A, B, opts))
 
 
-def gromov_hausdorff(a, b, *, n_samples: int = 50, loss: str = "linf", p: float | None = None, eps: float | None = None, **options) -> GHResult:
+def gromov_hausdorff(
+    a,
+    b,
+    *,
+    n_samples: int = 50,
+    loss: str = "linf",
+    p: float | None = None,
+    eps: float | None = None,
+    **options,
+) -> GHResult:
     """Gromov-Hausdorff distance between two shapes by coupled GMDS (eq. 38-40).
 
     Args:
@@ -229,7 +259,9 @@ def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> flo
     return float(_rigid_hausdorff(Xa, Xb))
 
 
-def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None = None, **options) -> Array:
+def smooth_distance(
+    A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None = None, **options
+) -> Array:
     """The minimised GMDS stress (eq. 40 with unit weights, ρ = r² or |r|^p), differentiable
     with respect to ``A.geodesics`` and ``B.geodesics`` (and jittable with static options).
 
@@ -241,7 +273,9 @@ def smooth_distance(A: Sampled, B: Sampled, *, loss: str = "l2", p: float | None
         raise ValueError(f"smooth_distance needs a smooth loss ('l2' or 'lp'), got {loss!r}")
     for x in (A, B):
         if not isinstance(x, Sampled):
-            raise TypeError(f"smooth_distance takes Sampled shapes (gmds_jax.sampled(shape, n_samples)), got {type(x).__name__}")
+            raise TypeError(
+                f"smooth_distance takes Sampled shapes (gmds_jax.sampled(shape, n_samples)), got {type(x).__name__}"
+            )
     opts = gmds_options(loss, p=p, **options)
     sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
     return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
@@ -291,15 +325,21 @@ class ParetoResult(_PairMaps):
         """The δ-partial correspondence (eq. 23-24): (a's part samples (K, 2), their images on
         b (K, 2), b's part samples (J, 2), their images on a (J, 2)), as numpy arrays."""
         pa, pb = np.asarray(self.part_a), np.asarray(self.part_b)
-        return (np.asarray(self.points_a)[pa], np.asarray(self.f_points)[pa], np.asarray(self.points_b)[pb], np.asarray(self.g_points)[pb])
-
+        return (
+            np.asarray(self.points_a)[pa],
+            np.asarray(self.f_points)[pa],
+            np.asarray(self.points_b)[pb],
+            np.asarray(self.g_points)[pb],
+        )
 
 
 def partial_options(**kwargs) -> PartialOptions:
     """Validated ``PartialOptions``."""
     names = {f.name for f in dataclasses.fields(PartialOptions)}
     if set(kwargs) - names:
-        raise ValueError(f"unknown partial option(s) {sorted(set(kwargs) - names)}; known: {sorted(names)}")
+        raise ValueError(
+            f"unknown partial option(s) {sorted(set(kwargs) - names)}; known: {sorted(names)}"
+        )
     for name in ("alternations", "membership_steps"):
         if name in kwargs:
             kwargs[name] = positive_int(kwargs[name], name)
@@ -308,7 +348,9 @@ def partial_options(**kwargs) -> PartialOptions:
             kwargs[name] = finite_number(kwargs[name], name)
     opts = PartialOptions(**kwargs)
     if not opts.crispness >= 1.0:
-        raise ValueError(f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {opts.crispness}")
+        raise ValueError(
+            f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {opts.crispness}"
+        )
     if not (opts.membership_p >= 1.0 and opts.membership_step > 0):
         raise ValueError("membership_p must be >= 1 and membership_step > 0")
     return opts
@@ -328,7 +370,9 @@ def check_lambdas(lambdas) -> np.ndarray:
 
 
 @jit(static_argnames=("opts", "popts"), exported=True)
-def _solve_partial_fields(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions) -> dict:
+def _solve_partial_fields(
+    A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions
+) -> dict:
     sol = solve_partial_both(A, B, lambdas, opts, popts)
     score = salukwadze_scores(sol, A, B)
     k = jnp.argmin(score)
@@ -339,7 +383,9 @@ def _solve_partial_fields(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, po
     )  # fmt: skip
 
 
-def _solve_partial_result(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions) -> ParetoResult:
+def _solve_partial_result(
+    A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions
+) -> ParetoResult:
     """``ParetoResult`` of the pair (from the fields the jitted, exportable solve returns)."""
     return ParetoResult(**_solve_partial_fields(A, B, lambdas, opts, popts))
 
@@ -374,5 +420,7 @@ def partial_similarity(
     check_dtypes(a, b)
     A, B = _prepare(a, n_samples), _prepare(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
-    result = _in_canonical_order(A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts))
+    result = _in_canonical_order(
+        A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts)
+    )
     return dataclasses.replace(result, delta=float(delta))

@@ -68,7 +68,9 @@ def irls_weights(r, loss: str, *, p=2.0, eps: float = 1.0, scale=None):
         # rel^(p−2) as exp((p−2) log rel): several times faster than a traced pow on a CPU;
         # rel = 0 gives 0 (p > 2) or 1 (p = 2), as the power does.
         q = jnp.asarray(p, a.dtype) - 2
-        return jnp.where(rel > 0, jnp.exp(q * jnp.log(jnp.where(rel > 0, rel, 1.0))), (q == 0).astype(a.dtype))
+        return jnp.where(
+            rel > 0, jnp.exp(q * jnp.log(jnp.where(rel > 0, rel, 1.0))), (q == 0).astype(a.dtype)
+        )
     if loss == "huber":
         return jnp.where(a <= eps, 1.0 / (2 * eps), 1.0 / (2 * jnp.maximum(a, eps)))
     if loss == "geman_mcclure":

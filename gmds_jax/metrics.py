@@ -18,7 +18,9 @@ def _check(D, labels):
     D = np.asarray(D, dtype=np.float64)
     labels = np.asarray(labels)
     if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] != len(labels):
-        raise ValueError(f"need a square (K, K) matrix and K labels, got {D.shape} and {len(labels)}")
+        raise ValueError(
+            f"need a square (K, K) matrix and K labels, got {D.shape} and {len(labels)}"
+        )
     if not np.all(np.isfinite(D)):
         raise ValueError("the distance matrix has non-finite entries")
     return D, labels
@@ -73,7 +75,9 @@ def precision_recall(D, labels) -> tuple[np.ndarray, np.ndarray, float]:
     relevant = hits.sum(1)
     queries = relevant > 0
     if not np.any(queries):
-        raise ValueError("every shape has a label of its own: no retrieval to score (check the labels)")
+        raise ValueError(
+            "every shape has a label of its own: no retrieval to score (check the labels)"
+        )
     hits, relevant = hits[queries], relevant[queries]
     found = np.cumsum(hits, 1)
     precision = found / np.arange(1, hits.shape[1] + 1)
@@ -115,7 +119,10 @@ def evaluate(D, labels, *, ranks: int = 10) -> dict:
         "top_k": [int(c) for c in rank_counts(D, labels, ranks)],
         "bulls_eye": bullseye(D, labels),
         "mean_average_precision": mean_ap,
-        "precision_recall": {"recall": [float(r) for r in recall], "precision": [float(p) for p in precision]},
+        "precision_recall": {
+            "recall": [float(r) for r in recall],
+            "precision": [float(p) for p in precision],
+        },
         "n": int(D.shape[0]),
         "classes": int(len(np.unique(labels))),
     }
@@ -147,8 +154,14 @@ def labels_from_names(names, separator: str | None = None) -> list[str]:
         else:
             label = re.sub(r"\d+$", "", stem)
         if not label:
-            rule = f"before the last {separator!r}" if separator is not None else "before the last '-', '_' or digit run"
-            raise ValueError(f"cannot read a class label from {name!r} (the part {rule} is empty); give the labels in a CSV file")
+            rule = (
+                f"before the last {separator!r}"
+                if separator is not None
+                else "before the last '-', '_' or digit run"
+            )
+            raise ValueError(
+                f"cannot read a class label from {name!r} (the part {rule} is empty); give the labels in a CSV file"
+            )
         labels.append(label)
     return labels
 
@@ -166,7 +179,9 @@ def read_labels(path: str | os.PathLike, names) -> list[str]:
             table[_stem(row[0])] = row[1].strip()
     missing = [n for n in names if _stem(n) not in table]
     if missing:
-        raise ValueError(f"{path}: no label for {len(missing)} of {len(names)} shapes, e.g. {missing[0]!r}")
+        raise ValueError(
+            f"{path}: no label for {len(missing)} of {len(names)} shapes, e.g. {missing[0]!r}"
+        )
     return [table[_stem(n)] for n in names]
 
 

@@ -21,7 +21,18 @@ from tqdm.auto import tqdm
 from ._checkpoint import ChunkStore
 from ._checks import positive_int
 from ._jit import jit
-from .distances import DEFAULT_LAMBDAS, FACE_BUCKET, FAN_BUCKET, VERTEX_BUCKET, _prepare, canonical_form, check_dtypes, check_lambdas, gmds_options, partial_options
+from .distances import (
+    DEFAULT_LAMBDAS,
+    FACE_BUCKET,
+    FAN_BUCKET,
+    VERTEX_BUCKET,
+    _prepare,
+    canonical_form,
+    check_dtypes,
+    check_lambdas,
+    gmds_options,
+    partial_options,
+)
 from .geometry.mesh import Shape
 from .problems import Sampled, bucket_size, select, stack_loaded, stack_padded, stacked_struct
 from .solvers.bounds import gh_lower_bound
@@ -30,7 +41,15 @@ from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 from .store import SUFFIX, PreparedShapes, info_of, load_prepared, save_prepared
 
-__all__ = ["pairwise_distances", "prepare_shapes", "estimate", "matrix_plan", "auto_block_size", "padded_bytes", "NORMALIZATIONS"]
+__all__ = [
+    "pairwise_distances",
+    "prepare_shapes",
+    "estimate",
+    "matrix_plan",
+    "auto_block_size",
+    "padded_bytes",
+    "NORMALIZATIONS",
+]
 
 NORMALIZATIONS = ("area", "none")
 KINDS = ("gh", "cf", "partial")
@@ -45,15 +64,32 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
     for x in shapes:
         if isinstance(x, Sampled):
             if normalize == "area" and not np.isclose(float(x.area), 1.0, rtol=1e-4):
-                raise ValueError("prepared (Sampled) shapes must already have unit area with normalize='area'")
+                raise ValueError(
+                    "prepared (Sampled) shapes must already have unit area with normalize='area'"
+                )
             out.append(_prepare(x, n_samples))
         else:  # (``_prepare`` refuses anything but a Shape)
             area = float(np.sum(np.asarray(x.areas))) if isinstance(x, Shape) else None
-            out.append(_prepare(x, n_samples, scale=1.0 / np.sqrt(area) if normalize == "area" and area else None))
+            out.append(
+                _prepare(
+                    x,
+                    n_samples,
+                    scale=1.0 / np.sqrt(area) if normalize == "area" and area else None,
+                )
+            )
     return out
 
 
-def _chunk_values(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions, popts: PartialOptions | None = None, lambdas=None, values=("linf",)):
+def _chunk_values(
+    stack_a: Sampled,
+    stack_b: Sampled,
+    ia,
+    ib,
+    opts: GMDSOptions,
+    popts: PartialOptions | None = None,
+    lambdas=None,
+    values=("linf",),
+):
     """(n, len(values)) values of the pairs (stack_a[ia], stack_b[ib]): "linf" (d_GH), "lp"
     (``mean_distortion`` at opts.p), "lower_bound" (``gh_lower_bound``); or with ``popts`` (n, 1)
     the Salukwadze distance of the frontier at ``lambdas``."""
@@ -71,7 +107,9 @@ def _chunk_values(stack_a: Sampled, stack_b: Sampled, ia, ib, opts: GMDSOptions,
         # The frontier solver pads and stacks the pair (both role assignments): copies.
         A = jax.tree.map(lambda x: x[i], stack_a)
         B = jax.tree.map(lambda x: x[j], stack_b)
-        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))[None]
+        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))[
+            None
+        ]
 
     return jax.vmap(one)(ia, ib)
 
@@ -100,7 +138,9 @@ def _groups(sizes: np.ndarray, spread: float = 1.5):
     smallest in their group share the group's largest sizes (one compile per pair of groups;
     a folder meshed at one ``n_vertices`` is a single group).  ``sizes``: (K, 3) vertex, face
     and fan counts.  Returns each shape's group (K,) and {group: (V, F, W) padded sizes}."""
-    buckets = np.array([[bucket_size(v, VERTEX_BUCKET), bucket_size(f, FACE_BUCKET)] for v, f, _ in sizes])
+    buckets = np.array(
+        [[bucket_size(v, VERTEX_BUCKET), bucket_size(f, FACE_BUCKET)] for v, f, _ in sizes]
+    )
     width = bucket_size(int(np.max(sizes[:, 2])), FAN_BUCKET)
     order = np.argsort(buckets[:, 0], kind="stable")
     group = np.zeros(len(sizes), int)
@@ -150,10 +190,17 @@ def _replicated(tree, devices: tuple):
     from jax.sharding import PartitionSpec as P
 
     replicated = jax.device_put(tree, NamedSharding(Mesh(np.array(devices), ("pairs",)), P()))
-    return {d: jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == d), replicated) for d in devices}
+    return {
+        d: jax.tree.map(
+            lambda x: next(s.data for s in x.addressable_shards if s.device == d), replicated
+        )
+        for d in devices
+    }
 
 
-def _split_chunk(devices: tuple, stacks: dict, ga, gb, a, b, lambdas, opts, popts, values) -> np.ndarray:
+def _split_chunk(
+    devices: tuple, stacks: dict, ga, gb, a, b, lambdas, opts, popts, values
+) -> np.ndarray:
     """One chunk's pairs split evenly over ``devices`` (the pair axis of the mesh): every
     device runs the one-device program on its share (dispatched asynchronously, so the devices
     work at once), so each pair's value is the one-device value, bit for bit."""
@@ -210,7 +257,9 @@ def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 2.0) -> int
     return None if fit >= n_shapes else max(fit, 2)
 
 
-def matrix_plan(infos: list[dict], n_samples: int, block_size: int | None, batch_size: int, devices: int = 1) -> dict:
+def matrix_plan(
+    infos: list[dict], n_samples: int, block_size: int | None, batch_size: int, devices: int = 1
+) -> dict:
     """What a matrix over shapes with ``infos`` (``PreparedShapes.info``) will hold: pairs,
     groups, blocks and block pairs, and the memory model (bytes per shape in flight, shapes in
     flight at most, bytes of the largest block pair's stacks)."""
@@ -249,7 +298,11 @@ def _local_devices(devices) -> tuple:
 def _threads(threads: int | None, devices: tuple) -> int:
     """Default: 2 on a single CPU device with at least two cores, else 1."""
     if threads is None:
-        return 2 if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+        return (
+            2
+            if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2
+            else 1
+        )
     return positive_int(threads, "threads")
 
 
@@ -319,13 +372,20 @@ def pairwise_distances(
     lambdas, popts = None, None
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
-        popts = partial_options(**{k: options.pop(k) for k in ("alternations", "crispness") if k in options})
-    if kind == "cf" and (options or loss is not None or distance is not None or lower_bounds):  # nothing is silently ignored
+        popts = partial_options(
+            **{k: options.pop(k) for k in ("alternations", "crispness") if k in options}
+        )
+    # nothing is silently ignored
+    if kind == "cf" and (options or loss is not None or distance is not None or lower_bounds):
         given = {"loss": loss, "distance": distance, "lower_bounds": lower_bounds or None}
         stray = sorted(options) + [k for k, v in given.items() if v is not None]
-        raise ValueError(f"kind='cf' (canonical forms, SMACOF) takes no GMDS or partial options, got {stray}")
+        raise ValueError(
+            f"kind='cf' (canonical forms, SMACOF) takes no GMDS or partial options, got {stray}"
+        )
     if kind == "partial" and (distance is not None or lower_bounds):
-        raise ValueError("distance and lower_bounds are options of kind='gh' (the partial matrix holds Salukwadze distances)")
+        raise ValueError(
+            "distance and lower_bounds are options of kind='gh' (the partial matrix holds Salukwadze distances)"
+        )
     if distance is not None and distance not in DISTANCES:
         raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
     if loss is None:
@@ -351,7 +411,9 @@ def pairwise_distances(
             if block_size is None:
                 sizes = _size_table(infos)
                 _, padded = _groups(sizes)
-                block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
+                block_size = auto_block_size(
+                    len(infos), max(padded_bytes(s, n_prepared) for s in padded.values())
+                )
         elif block_size is not None and kind != "cf":  # streamed: written to disk as prepared
             import tempfile
 
@@ -370,13 +432,47 @@ def pairwise_distances(
             infos = [info_of(x) for x in source]
             block_size = None  # in memory: one block
         dtype = np.asarray(source[0].geodesics).dtype
-        return _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, progress, checkpoint, block_size, devices, opts, popts, lambdas, values, dtype)
+        return _matrix(
+            source,
+            infos,
+            kind,
+            n_samples,
+            normalize,
+            batch_size,
+            threads,
+            progress,
+            checkpoint,
+            block_size,
+            devices,
+            opts,
+            popts,
+            lambdas,
+            values,
+            dtype,
+        )
     finally:
         if spill is not None:
             shutil.rmtree(spill, ignore_errors=True)
 
 
-def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, progress, checkpoint, block_size, devices, opts, popts, lambdas, values, dtype):
+def _matrix(
+    source,
+    infos,
+    kind,
+    n_samples,
+    normalize,
+    batch_size,
+    threads,
+    progress,
+    checkpoint,
+    block_size,
+    devices,
+    opts,
+    popts,
+    lambdas,
+    values,
+    dtype,
+):
     """``pairwise_distances`` on checked arguments and a random-access ``source`` of prepared
     shapes (a list in memory, or a store read block by block)."""
     K = len(source)
@@ -391,7 +487,19 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
     store = None
     if checkpoint is not None:
         lam = None if lambdas is None else np.asarray(lambdas).tolist()
-        store = ChunkStore(checkpoint, kind, n_samples, normalize, batch_size, block_size, opts, popts, lam, keys, values)
+        store = ChunkStore(
+            checkpoint,
+            kind,
+            n_samples,
+            normalize,
+            batch_size,
+            block_size,
+            opts,
+            popts,
+            lam,
+            keys,
+            values,
+        )
     rank, n_processes = jax.process_index(), jax.process_count()
 
     def finished(index, rows, cols, values):
@@ -414,15 +522,24 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
                 D[rows, cols] = values
                 done += len(rows)
         total = sum(len(rows) for rows, _ in mine.values())
-        bar = tqdm(total=total, initial=done, desc=f"pairwise {kind}", unit="pair", disable=not progress)
+        bar = tqdm(
+            total=total, initial=done, desc=f"pairwise {kind}", unit="pair", disable=not progress
+        )
         return todo
 
     bar = None
     if kind == "cf":
-        chunks = {index: (a, b, n, (first[k : k + n], second[k : k + n])) for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64)))}
+        chunks = {
+            index: (a, b, n, (first[k : k + n], second[k : k + n]))
+            for index, (k, n, a, b) in enumerate(_chunks(first, second, max(batch_size, 64)))
+        }
         todo = unfinished({index: c[3] for index, c in chunks.items()})
         try:
-            forms = jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source]) if todo else None
+            forms = (
+                jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source])
+                if todo
+                else None
+            )
             for index in todo:
                 a, b, n, (rows, cols) = chunks[index]
                 finished(index, rows, cols, np.asarray(_cf_chunk(forms, a, b))[:n, None])
@@ -432,19 +549,25 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
     sizes = _size_table(infos)
     group, padded = _groups(sizes)
     block = _blocks(group, block_size)
-    pair_blocks = np.stack([np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1)
+    pair_blocks = np.stack(
+        [np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1
+    )
     width = len(devices)
     jobs = []  # (block pair, compiled shape, rows, columns, groups a and b) per chunk, in a fixed order
     for b1, b2 in sorted({tuple(p) for p in pair_blocks.tolist()}):
         in_blocks = (pair_blocks[:, 0] == b1) & (pair_blocks[:, 1] == b2)
-        for ga, gb in sorted({(group[a], group[b]) for a, b in zip(first[in_blocks], second[in_blocks])}):
+        for ga, gb in sorted(
+            {(group[a], group[b]) for a, b in zip(first[in_blocks], second[in_blocks])}
+        ):
             sel = in_blocks & (group[first] == ga) & (group[second] == gb)
             rows, cols = first[sel], second[sel]
             # No bigger chunks than there are pairs (small jobs compute no padding pairs); a
             # multiple of the devices, which share each chunk.
             size = -(-min(batch_size, len(rows)) // width) * width
             for k in range(0, len(rows), size):
-                jobs.append(((b1, b2), (ga, gb, size), rows[k : k + size], cols[k : k + size], ga, gb))
+                jobs.append(
+                    ((b1, b2), (ga, gb, size), rows[k : k + size], cols[k : k + size], ga, gb)
+                )
     todo = unfinished({index: (job[2], job[3]) for index, job in enumerate(jobs)})
     try:  # the bar is closed (its line ended) before an error propagates
         compiled = set()
@@ -454,24 +577,38 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
             stacks, position = {}, np.zeros(K, int)
             groups_here = sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch})
             rows_of = {g: np.count_nonzero(group[members] == g) for g in groups_here}
-            program = {i: (*jobs[i][1], rows_of[jobs[i][4]], rows_of[jobs[i][5]]) for i in batch}  # what compiles
+            program = {
+                i: (*jobs[i][1], rows_of[jobs[i][4]], rows_of[jobs[i][5]]) for i in batch
+            }  # what compiles
             warm = getattr(_gh_chunk, "warm", None)  # (None when a test wraps the solver)
             if width == 1 and warm is not None and not isinstance(source, list):
                 # compile (or load) this block pair's new programs while its shapes are read
                 like = source[int(members[0])]
                 for ga, gb, size, na, nb in {program[i] for i in batch} - compiled:
                     index = np.zeros(size, np.int64)  # as the chunks' indices
-                    warm(stacked_struct(like, na, padded[ga]), stacked_struct(like, nb, padded[gb]), index, index, opts, popts, lambdas, values)
+                    warm(
+                        stacked_struct(like, na, padded[ga]),
+                        stacked_struct(like, nb, padded[gb]),
+                        index,
+                        index,
+                        opts,
+                        popts,
+                        lambdas,
+                        values,
+                    )
             for g in groups_here:
                 chosen = members[group[members] == g]
                 position[chosen] = np.arange(len(chosen))
-                if isinstance(source, list):  # in memory, one block: the prepared copies are dropped as stacked
+                # in memory, one block: the prepared copies are dropped as stacked
+                if isinstance(source, list):
                     shapes = [source[k] for k in chosen]
                     for k in chosen:
                         source[k] = None
                     stacks[g] = stack_padded(shapes, *padded[g], release=True)
                 else:  # read into the stack one at a time per thread
-                    stacks[g] = stack_loaded(lambda k: source[int(chosen[k])], len(chosen), *padded[g])
+                    stacks[g] = stack_loaded(
+                        lambda k: source[int(chosen[k])], len(chosen), *padded[g]
+                    )
             if width > 1:
                 stacks = {g: _replicated(s, devices) for g, s in stacks.items()}
 
@@ -479,23 +616,30 @@ def _matrix(source, infos, kind, n_samples, normalize, batch_size, threads, prog
                 _, (_, _, size), rows, cols, ga, gb = jobs[index]
                 a, b = position[rows], position[cols]
                 if len(a) < size:  # padded (by repeating the last pair) to the compiled size
-                    a, b = np.concatenate([a, np.full(size - len(a), a[-1])]), np.concatenate([b, np.full(size - len(b), b[-1])])
+                    a, b = (
+                        np.concatenate([a, np.full(size - len(a), a[-1])]),
+                        np.concatenate([b, np.full(size - len(b), b[-1])]),
+                    )
                 if width > 1:
                     out = _split_chunk(devices, stacks, ga, gb, a, b, lambdas, opts, popts, values)
                 else:
                     out = _gh_chunk(stacks[ga], stacks[gb], a, b, opts, popts, lambdas, values)
                 return index, rows, cols, np.asarray(out)[: len(rows)]
 
-            with ThreadPoolExecutor(max_workers=threads) as pool:
+            pool = ThreadPoolExecutor(max_workers=threads)
+            try:
                 futures = []
                 for index in batch:
                     if program[index] in compiled:
                         futures.append(pool.submit(solve, index))
-                    else:  # the first chunk of each program runs alone: one compile, not one per thread
+                    else:  # the first chunk of each program runs alone: one compile
                         finished(*solve(index))
                         compiled.add(program[index])
-                for future in as_completed(futures):  # results are written (and stored) here, in one thread
+                # results are written (and stored) here, in one thread
+                for future in as_completed(futures):
                     finished(*future.result())
+            finally:  # on Ctrl-C or an error, the queued chunks are dropped, not solved
+                pool.shutdown(wait=True, cancel_futures=True)
             stacks = None  # freed before the next block pair is read
     finally:
         bar.close()
@@ -511,11 +655,22 @@ def _gathered(D: np.ndarray, dtype) -> np.ndarray:
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
-        D = np.sum(np.asarray(multihost_utils.process_allgather(D.astype(dtype))), axis=0).astype(np.float64)
+        D = np.sum(np.asarray(multihost_utils.process_allgather(D.astype(dtype))), axis=0).astype(
+            np.float64
+        )
     return np.maximum(D, D.transpose(1, 0, 2))
 
 
-def estimate(shapes, *, n_samples: int = 50, batch_size: int = 16, threads: int | None = None, block_size: int | None = None, devices=None, **settings) -> dict:
+def estimate(
+    shapes,
+    *,
+    n_samples: int = 50,
+    batch_size: int = 16,
+    threads: int | None = None,
+    block_size: int | None = None,
+    devices=None,
+    **settings,
+) -> dict:
     """The plan of ``pairwise_distances(shapes, ...)`` with the same arguments, and its
     expected time and peak memory, from a timed run over a few of the shapes.
 
@@ -535,14 +690,23 @@ def estimate(shapes, *, n_samples: int = 50, batch_size: int = 16, threads: int 
     infos = [shapes.info(k) for k in range(len(shapes))]
     if block_size is None and kind != "cf":
         _, padded = _groups(_size_table(infos))
-        block_size = auto_block_size(len(infos), max(padded_bytes(s, n_prepared) for s in padded.values()))
+        block_size = auto_block_size(
+            len(infos), max(padded_bytes(s, n_prepared) for s in padded.values())
+        )
     width = len(_local_devices(devices))
     plan = matrix_plan(infos, n_prepared, block_size, batch_size, width)
     workers = _threads(threads, _local_devices(devices))
     m = min(len(shapes), int(np.ceil(np.sqrt(4 * batch_size * workers * width))) + 1)
     chosen = np.unique(np.linspace(0, len(shapes) - 1, m).round().astype(int))
     sample = [shapes[int(k)] for k in chosen]
-    run = dict(settings, n_samples=n_samples, batch_size=batch_size, threads=threads, devices=devices, progress=False)
+    run = dict(
+        settings,
+        n_samples=n_samples,
+        batch_size=batch_size,
+        threads=threads,
+        devices=devices,
+        progress=False,
+    )
     t0 = time.perf_counter()
     pairwise_distances(list(sample), **run)
     compile_s = time.perf_counter() - t0
@@ -551,7 +715,10 @@ def estimate(shapes, *, n_samples: int = 50, batch_size: int = 16, threads: int 
     seconds = time.perf_counter() - t0
     pairs = len(chosen) * (len(chosen) - 1) // 2
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
-    own = sum(padded_bytes((i["n_vertices"], i["n_faces"], i["fan_width"]), n_prepared) for i in (infos[k] for k in chosen))
+    own = sum(
+        padded_bytes((i["n_vertices"], i["n_faces"], i["fan_width"]), n_prepared)
+        for i in (infos[k] for k in chosen)
+    )
     rate = pairs / seconds
     plan.update(
         calibration_shapes=len(chosen), calibration_pairs=pairs, pairs_per_s=rate, expected_s=plan["pairs"] / rate / jax.process_count(),

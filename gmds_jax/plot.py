@@ -9,13 +9,24 @@ import numpy as np
 
 from ._files import atomic_path
 
-__all__ = ["plot_shape", "plot_correspondence", "plot_partial", "plot_frontier", "plot_shape_space", "plot_retrieval", "save_figure"]
+__all__ = [
+    "plot_shape",
+    "plot_correspondence",
+    "plot_partial",
+    "plot_frontier",
+    "plot_shape_space",
+    "plot_retrieval",
+    "save_figure",
+]
 
 
 def _pyplot():
     import matplotlib
 
-    if os.environ.get("MPLBACKEND") is None and matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+    if os.environ.get("MPLBACKEND") is None and matplotlib.get_backend().lower() not in (
+        "agg",
+        "module://matplotlib_inline.backend_inline",
+    ):
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -34,16 +45,26 @@ def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | No
     f = np.asarray(shape.faces)
     V = len(v)
     try:
-        index = None if isinstance(source, (bool, np.bool_)) else operator.index(source)  # ints, 0-d integer arrays
+        index = (
+            None if isinstance(source, (bool, np.bool_)) else operator.index(source)
+        )  # ints, 0-d integer arrays
     except TypeError:
         index = None
     if index is None or not 0 <= index < V:
-        raise ValueError(f"plot_shape: source must be a vertex index in [0, {V - 1}], got {source!r}")
+        raise ValueError(
+            f"plot_shape: source must be a vertex index in [0, {V - 1}], got {source!r}"
+        )
     source = index
     if samples is not None:
         samples = np.asarray(samples)
-        if samples.ndim != 1 or not np.issubdtype(samples.dtype, np.integer) or (samples.size and not (0 <= samples.min() and samples.max() < V)):
-            raise ValueError(f"plot_shape: samples must be a 1-D array of vertex indices in [0, {V - 1}]")
+        if (
+            samples.ndim != 1
+            or not np.issubdtype(samples.dtype, np.integer)
+            or (samples.size and not (0 <= samples.min() and samples.max() < V))
+        ):
+            raise ValueError(
+                f"plot_shape: samples must be a 1-D array of vertex indices in [0, {V - 1}]"
+            )
     d = np.asarray(shape.geodesics[source])
     tpc = ax.tripcolor(v[:, 0], v[:, 1], f, d, shading="gouraud", cmap="viridis")
     ax.tricontour(v[:, 0], v[:, 1], f, d, levels=12, colors="white", linewidths=0.6)
@@ -51,7 +72,16 @@ def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | No
     ax.plot(*v[source], marker="*", color="red", ms=14, mec="white", label="source")
     if samples is not None:
         s = v[samples]
-        ax.scatter(s[:, 0], s[:, 1], s=18, c="orange", edgecolors="k", linewidths=0.5, zorder=3, label="FPS samples")
+        ax.scatter(
+            s[:, 0],
+            s[:, 1],
+            s=18,
+            c="orange",
+            edgecolors="k",
+            linewidths=0.5,
+            zorder=3,
+            label="FPS samples",
+        )
     ax.set_aspect("equal")
     ax.invert_yaxis()
     ax.set_axis_off()
@@ -71,7 +101,9 @@ def _intrinsic_colors(sample_geodesics) -> np.ndarray:
 
     from .solvers.mds import classical_mds
 
-    X = np.asarray(classical_mds(jnp.asarray(sample_geodesics), 2), np.float64)  # (N, 2), first axis the longest
+    X = np.asarray(
+        classical_mds(jnp.asarray(sample_geodesics), 2), np.float64
+    )  # (N, 2), first axis the longest
     n = len(X)
     unit = (X - X.min(0)) / np.where(np.ptp(X, 0) > 0, np.ptp(X, 0), 1.0)
     hsv = np.stack([0.8 * unit[:, 0], np.full(n, 0.85), 0.5 + 0.5 * unit[:, 1]], 1)
@@ -87,8 +119,26 @@ def _matching_lines(axes, points_a, points_b, colors, chosen) -> None:
     for number, i in enumerate(chosen, 1):
         for ax, (x, y) in ((axes[0], points_a[i]), (axes[1], points_b[i])):
             ax.scatter([x], [y], s=140, color=colors[i], edgecolors="k", linewidths=1.5, zorder=5)
-            ax.annotate(str(number), (x, y), ha="center", va="center", fontsize=7, fontweight="bold", zorder=6)
-        line = ConnectionPatch(points_a[i], points_b[i], "data", "data", axesA=axes[0], axesB=axes[1], color="k", lw=0.8, alpha=0.45)
+            ax.annotate(
+                str(number),
+                (x, y),
+                ha="center",
+                va="center",
+                fontsize=7,
+                fontweight="bold",
+                zorder=6,
+            )
+        line = ConnectionPatch(
+            points_a[i],
+            points_b[i],
+            "data",
+            "data",
+            axesA=axes[0],
+            axesB=axes[1],
+            color="k",
+            lw=0.8,
+            alpha=0.45,
+        )
         axes[0].figure.add_artist(line)
 
 
@@ -113,7 +163,9 @@ def _draw_cells(ax, vertices, faces, labels, colors, points, title, shown=None, 
     from matplotlib.collections import PolyCollection
 
     shown = np.ones(len(colors), bool) if shown is None else np.asarray(shown)
-    visible = shown[face_label] & (True if grey_vertices is None else ~np.asarray(grey_vertices)[f[:, 0]])
+    visible = shown[face_label] & (
+        True if grey_vertices is None else ~np.asarray(grey_vertices)[f[:, 0]]
+    )
     face_colors = np.where(visible[:, None], colors[face_label], 0.88)
     ax.add_collection(PolyCollection(v[f], facecolors=face_colors, edgecolors="none"))
     p = np.asarray(points)[shown]
@@ -138,7 +190,15 @@ def _image_cells(b, result, among=None):
     return np.asarray(jnp.argmin(d, axis=1))
 
 
-def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", "shape b: images f(samples)"), n_highlight: int = 6):
+def plot_correspondence(
+    a,
+    b,
+    result,
+    *,
+    axes=None,
+    titles=("shape a: samples", "shape b: images f(samples)"),
+    n_highlight: int = 6,
+):
     """Full correspondence as in the paper's Fig. 13: the Voronoi cells of a's samples and the
     cells of their images on b in the same colours, which vary smoothly over a (hue along a's
     length, brightness across it: ``_intrinsic_colors``), so legs going to legs reads at a
@@ -153,8 +213,12 @@ def plot_correspondence(a, b, result, *, axes=None, titles=("shape a: samples", 
     colors = _intrinsic_colors(_sample_geodesics(a, result.samples_a))
     cells_a = voronoi_cells(a.geodesics, result.samples_a)
     _draw_cells(axes[0], a.vertices, a.faces, cells_a, colors, result.points_a, titles[0])
-    _draw_cells(axes[1], b.vertices, b.faces, _image_cells(b, result), colors, result.f_points, titles[1])
-    _matching_lines(axes, result.points_a, result.f_points, colors, _first_samples(len(colors), n_highlight))
+    _draw_cells(
+        axes[1], b.vertices, b.faces, _image_cells(b, result), colors, result.f_points, titles[1]
+    )
+    _matching_lines(
+        axes, result.points_a, result.f_points, colors, _first_samples(len(colors), n_highlight)
+    )
     return axes
 
 
@@ -169,8 +233,21 @@ def plot_frontier(results, labels=None, *, ax=None, title="Pareto frontiers ε(�
     for r, lab in zip(results, labels):
         lam, eps = np.asarray(r.lambdas), np.asarray(r.epsilons)
         k = int(r.index)
-        line = ax.plot(lam, eps, marker="o", ms=4, label=f"{lab + ': ' if lab else ''}d_S = {float(r.salukwadze):.3f}")[0]
-        ax.plot(np.asarray(r.partialities)[k], eps[k], marker="*", ms=14, color=line.get_color(), mec="k")
+        line = ax.plot(
+            lam,
+            eps,
+            marker="o",
+            ms=4,
+            label=f"{lab + ': ' if lab else ''}d_S = {float(r.salukwadze):.3f}",
+        )[0]
+        ax.plot(
+            np.asarray(r.partialities)[k],
+            eps[k],
+            marker="*",
+            ms=14,
+            color=line.get_color(),
+            mec="k",
+        )
     ax.set_xlabel("partiality λ (fraction of the total area)")
     ax.set_ylabel("fuzzy distortion ε")
     ax.set_ylim(bottom=0)
@@ -202,14 +279,37 @@ def plot_partial(a, b, result, *, fig=None, n_highlight: int = 5):
     b_outside = ~part_b[np.asarray(voronoi_cells(b.geodesics, result.samples_b))]
     k = int(result.index)
     lam = float(np.asarray(result.partialities)[k])
-    _draw_cells(axes[1], a.vertices, a.faces, cells_a, colors, result.points_a, f"a: crisp part (m ≥ {result.delta:g}), {part_a.sum()}/{n} samples", part_a)
+    _draw_cells(
+        axes[1],
+        a.vertices,
+        a.faces,
+        cells_a,
+        colors,
+        result.points_a,
+        f"a: crisp part (m ≥ {result.delta:g}), {part_a.sum()}/{n} samples",
+        part_a,
+    )
     title_b = f"b: part ({part_b.sum()}/{part_b.size}) and images f, λ = {lam:.2f}"
-    _draw_cells(axes[2], b.vertices, b.faces, cells_b, colors, result.f_points, title_b, part_a, grey_vertices=b_outside)
-    _matching_lines(axes[1:], result.points_a, result.f_points, colors, _first_samples(n, n_highlight, part_a))
+    _draw_cells(
+        axes[2],
+        b.vertices,
+        b.faces,
+        cells_b,
+        colors,
+        result.f_points,
+        title_b,
+        part_a,
+        grey_vertices=b_outside,
+    )
+    _matching_lines(
+        axes[1:], result.points_a, result.f_points, colors, _first_samples(n, n_highlight, part_a)
+    )
     return fig
 
 
-def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space (2-D MDS of the distances)"):
+def plot_shape_space(
+    D, names=None, labels=None, *, ax=None, title="shape space (2-D MDS of the distances)"
+):
     """Points in the plane whose distances approximate the matrix D (classical MDS), as in the
     paper's Fig. 9; coloured by ``labels`` when given.  Returns the axes."""
     import jax.numpy as jnp
@@ -221,19 +321,31 @@ def plot_shape_space(D, names=None, labels=None, *, ax=None, title="shape space 
         _, ax = plt.subplots(figsize=(7, 6))
     D = np.asarray(D, dtype=np.float64)
     if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] < 2:
-        raise ValueError(f"plot_shape_space needs a square (K, K) distance matrix with K >= 2, got shape {D.shape}")
+        raise ValueError(
+            f"plot_shape_space needs a square (K, K) distance matrix with K >= 2, got shape {D.shape}"
+        )
     if not np.all(np.isfinite(D)):
         raise ValueError("plot_shape_space: the distance matrix has non-finite entries")
     for what, seq in (("names", names), ("labels", labels)):
         if seq is not None and len(seq) != D.shape[0]:
-            raise ValueError(f"plot_shape_space: {len(seq)} {what} for a {D.shape[0]}×{D.shape[0]} matrix")
+            raise ValueError(
+                f"plot_shape_space: {len(seq)} {what} for a {D.shape[0]}×{D.shape[0]} matrix"
+            )
     X = np.asarray(classical_mds(jnp.asarray(D, jnp.float32), 2))
     if labels is not None:
         uniq = sorted(set(labels))
         cmap = plt.get_cmap("tab10" if len(uniq) <= 10 else "tab20")
         for k, u in enumerate(uniq):
             m = np.array([lab == u for lab in labels])
-            ax.scatter(X[m, 0], X[m, 1], s=40, color=cmap(k % cmap.N), label=str(u), edgecolors="k", linewidths=0.4)
+            ax.scatter(
+                X[m, 0],
+                X[m, 1],
+                s=40,
+                color=cmap(k % cmap.N),
+                label=str(u),
+                edgecolors="k",
+                linewidths=0.4,
+            )
         ax.legend(fontsize=8, loc="best")
     else:
         ax.scatter(X[:, 0], X[:, 1], s=40, edgecolors="k", linewidths=0.4)
@@ -251,7 +363,9 @@ def plot_retrieval(scores: dict, classes=None, confusion=None):
     the labels of each class's nearest neighbours (row-normalised).  Returns the figure."""
     plt = _pyplot()
     with_confusion = confusion is not None
-    fig, axes = plt.subplots(1, 2 if with_confusion else 1, figsize=(11.5 if with_confusion else 5.5, 5), squeeze=False)
+    fig, axes = plt.subplots(
+        1, 2 if with_confusion else 1, figsize=(11.5 if with_confusion else 5.5, 5), squeeze=False
+    )
     ax = axes[0, 0]
     pr = scores["precision_recall"]
     ax.plot(pr["recall"], pr["precision"], "o-", color="C0")
@@ -274,7 +388,15 @@ def plot_retrieval(scores: dict, classes=None, confusion=None):
         ax.set(xlabel="class of the nearest other shape", ylabel="query class")
         if len(classes) <= 20:
             for i, j in zip(*np.nonzero(confusion)):
-                ax.text(j, i, int(confusion[i, j]), ha="center", va="center", fontsize=7, color="white" if share[i, j] > 0.5 else "black")
+                ax.text(
+                    j,
+                    i,
+                    int(confusion[i, j]),
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if share[i, j] > 0.5 else "black",
+                )
         ax.set_title("nearest-neighbour confusion", fontsize=9)
     fig.tight_layout()
     return fig
@@ -294,7 +416,9 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
     ext = os.path.splitext(os.fspath(path))[1].lstrip(".").lower() or "png"
     if ext not in figure_suffixes():
         plt.close(fig)
-        raise ValueError(f"cannot write a figure as {os.fspath(path)!r}: unsupported extension .{ext}; use one of {', '.join(figure_suffixes())}")
+        raise ValueError(
+            f"cannot write a figure as {os.fspath(path)!r}: unsupported extension .{ext}; use one of {', '.join(figure_suffixes())}"
+        )
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=ext)
     plt.close(fig)

@@ -22,7 +22,16 @@ from jaxtyping import Array, Bool, Float, Int
 from ._checks import positive_int
 from .geometry.mesh import Shape
 
-__all__ = ["Sampled", "StackedGeodesics", "sampled", "pad_sampled", "stack_padded", "bucket_size", "stack", "select"]
+__all__ = [
+    "Sampled",
+    "StackedGeodesics",
+    "sampled",
+    "pad_sampled",
+    "stack_padded",
+    "bucket_size",
+    "stack",
+    "select",
+]
 
 
 class StackedGeodesics(eqx.Module):
@@ -135,7 +144,11 @@ def _balls(to_samples: np.ndarray, area_fractions: np.ndarray, dtype):
     order = np.argsort(rows, axis=1, kind="stable")
     dist = np.take_along_axis(rows, order, 1)
     w = area_fractions.astype(np.float64)[order]
-    return dist.astype(dtype), np.cumsum(w, axis=1).astype(dtype), np.cumsum(w * dist, axis=1).astype(dtype)
+    return (
+        dist.astype(dtype),
+        np.cumsum(w, axis=1).astype(dtype),
+        np.cumsum(w * dist, axis=1).astype(dtype),
+    )
 
 
 def check_distance_matrix(D: np.ndarray, V: int, what: str) -> None:
@@ -159,7 +172,9 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     V = shape.n_vertices
     n_samples = positive_int(n_samples, "n_samples", 3)
     if n_samples > V:
-        raise ValueError(f"n_samples={n_samples} exceeds the shape's {V} mesh vertices; load it with more vertices")
+        raise ValueError(
+            f"n_samples={n_samples} exceeds the shape's {V} mesh vertices; load it with more vertices"
+        )
     D = np.asarray(shape.geodesics)
     check_distance_matrix(D, V, "the shape's geodesic matrix")
     s = 1.0 if scale is None else float(scale)
@@ -173,7 +188,9 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     mu = np.bincount(cells, weights=areas, minlength=len(samples))
     scaled = D if s == 1.0 else D * dtype.type(s)
     to_samples = scaled[:, samples]
-    ball_distances, ball_area, ball_moment = _balls(to_samples, areas / areas.sum(dtype=np.float64), dtype)
+    ball_distances, ball_area, ball_moment = _balls(
+        to_samples, areas / areas.sum(dtype=np.float64), dtype
+    )
     return Sampled(
         vertices=jax.device_put(np.asarray(shape.vertices, dtype) * dtype.type(s)),
         faces=jax.device_put(faces.astype(np.int32)),
@@ -218,7 +235,9 @@ def _sizes(x: Sampled) -> tuple[int, int, int]:
 def _padding_for(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> dict:
     V, F, W = _sizes(x)
     if n_vertices < V or n_faces < F or fan_width < W:
-        raise ValueError(f"cannot pad (V={V}, F={F}, W={W}) down to ({n_vertices}, {n_faces}, {fan_width})")
+        raise ValueError(
+            f"cannot pad (V={V}, F={F}, W={W}) down to ({n_vertices}, {n_faces}, {fan_width})"
+        )
     return _padding(n_vertices - V, n_faces - F, fan_width - W)
 
 
@@ -230,7 +249,10 @@ def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sa
     spec = _padding_for(x, n_vertices, n_faces, fan_width)
     xp = jnp if any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(x)) else np
     put = jnp.asarray if xp is jnp else jax.device_put
-    padded = {k: put(xp.pad(getattr(x, k), widths, constant_values=value)) for k, (widths, value) in spec.items()}
+    padded = {
+        k: put(xp.pad(getattr(x, k), widths, constant_values=value))
+        for k, (widths, value) in spec.items()
+    }
     return dataclasses.replace(x, **padded)
 
 
@@ -245,12 +267,16 @@ def _to_device(a: np.ndarray) -> jax.Array:
 def stacked_struct(x: Sampled, n: int, sizes: tuple[int, int, int]) -> Sampled:
     """The ``jax.ShapeDtypeStruct``s of ``n`` shapes like ``x`` padded to ``sizes`` and
     stacked (``stack_padded``'s output, for compiling before the stack exists)."""
-    spec = _padding(*(s - t for s, t in zip(sizes, _sizes(x))))  # any x: only the padded sizes matter
+    spec = _padding(
+        *(s - t for s, t in zip(sizes, _sizes(x)))
+    )  # any x: only the padded sizes matter
     fields = {}
     for field in dataclasses.fields(x):
         a = np.asarray(getattr(x, field.name))
         widths, _ = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-        fields[field.name] = jax.ShapeDtypeStruct((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
+        fields[field.name] = jax.ShapeDtypeStruct(
+            (n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype
+        )
     return Sampled(**fields)
 
 
@@ -262,7 +288,9 @@ def _stack_row(out: dict, k: int, x: Sampled, sizes: tuple[int, int, int], n: in
         a = np.asarray(getattr(x, field.name))
         widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
         if field.name not in out:
-            out[field.name] = _aligned_empty((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
+            out[field.name] = _aligned_empty(
+                (n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype
+            )
         row = out[field.name][k, ...]  # a view, also of a scalar field
         inner = tuple(slice(0, d) for d in a.shape)
         row[inner] = a
@@ -271,7 +299,9 @@ def _stack_row(out: dict, k: int, x: Sampled, sizes: tuple[int, int, int], n: in
                 row[inner[:axis] + (slice(d, None),)] = fill
 
 
-def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False) -> Sampled:
+def stack_padded(
+    xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False
+) -> Sampled:
     """The concrete shapes ``xs`` padded alike and stacked (host, numpy): every stacked array
     is allocated once and filled in place.  With ``release`` the entries of the list ``xs`` are
     set to None as they are copied (their arrays are freed unless referenced elsewhere): the
@@ -285,7 +315,9 @@ def stack_padded(xs: list, n_vertices: int, n_faces: int, fan_width: int, *, rel
     return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
 
 
-def stack_loaded(load, n: int, n_vertices: int, n_faces: int, fan_width: int, workers: int = 2) -> Sampled:
+def stack_loaded(
+    load, n: int, n_vertices: int, n_faces: int, fan_width: int, workers: int = 2
+) -> Sampled:
     """``stack_padded`` of the ``n`` shapes ``load(k)`` (k = 0 … n-1, e.g. read from disk),
     loaded and copied by ``workers`` threads (reading, checking and copying release the GIL):
     about one unpadded shape per thread in memory at a time."""
@@ -323,4 +355,9 @@ def select(xs: Sampled, index) -> Sampled:
     """Shape ``index`` of stacked ``Sampled`` shapes, its geodesics read in place from the
     stack (``StackedGeodesics``): under ``jax.vmap`` over indices nothing V×V is copied."""
     picked = jax.tree.map(lambda a: a[index], eqx.tree_at(lambda x: x.geodesics, xs, None))
-    return eqx.tree_at(lambda x: x.geodesics, picked, StackedGeodesics(xs.geodesics, jnp.asarray(index)), is_leaf=lambda x: x is None)
+    return eqx.tree_at(
+        lambda x: x.geodesics,
+        picked,
+        StackedGeodesics(xs.geodesics, jnp.asarray(index)),
+        is_leaf=lambda x: x is None,
+    )

@@ -49,7 +49,15 @@ from ._files import atomic_path, source_digest
 from .distances import fingerprint
 from .problems import Sampled, sampled
 
-__all__ = ["ENV", "PreparedShapes", "shape_cache_dir", "info_of", "save_prepared", "load_prepared", "load_info"]
+__all__ = [
+    "ENV",
+    "PreparedShapes",
+    "shape_cache_dir",
+    "info_of",
+    "save_prepared",
+    "load_prepared",
+    "load_info",
+]
 
 ENV = "GMDS_JAX_SHAPE_CACHE"
 FIELDS = tuple(f.name for f in dataclasses.fields(Sampled))
@@ -72,7 +80,12 @@ def shape_cache_dir(cache=None) -> str | None:
 def info_of(x: Sampled) -> dict:
     """{"fingerprint", "n_vertices", "n_faces", "fan_width"} of a prepared shape: what a
     matrix needs to plan its pairs without the shape's arrays."""
-    return dict(fingerprint=fingerprint(x), n_vertices=x.vertices.shape[0], n_faces=x.faces.shape[0], fan_width=x.fan.shape[1])
+    return dict(
+        fingerprint=fingerprint(x),
+        n_vertices=x.vertices.shape[0],
+        n_faces=x.faces.shape[0],
+        fan_width=x.fan.shape[1],
+    )
 
 
 _MAGIC = b"GMDSJAX-SHAPE-1\n"
@@ -94,7 +107,9 @@ def save_prepared(path: str, x: Sampled, warned=()) -> None:
         raws.append(a.tobytes())  # C order
         fields.append([name, a.dtype.str, list(a.shape), offset, a.nbytes, zlib.crc32(raws[-1])])
         offset = _aligned(offset + a.nbytes)
-    header = json.dumps({"fields": fields, "info": info_of(x), "warnings": [list(w) for w in warned]}).encode()
+    header = json.dumps(
+        {"fields": fields, "info": info_of(x), "warnings": [list(w) for w in warned]}
+    ).encode()
     start = _aligned(len(_MAGIC) + 8 + len(header))
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
@@ -132,9 +147,14 @@ def load_prepared(path: str):
         header, start = _header(data)
         arrays = {}
         for name, dtype, shape, at, nbytes, crc in header["fields"]:
-            if start + at + nbytes > len(data) or zlib.crc32(memoryview(data)[start + at : start + at + nbytes]) != crc:
+            if (
+                start + at + nbytes > len(data)
+                or zlib.crc32(memoryview(data)[start + at : start + at + nbytes]) != crc
+            ):
                 return None
-            arrays[name] = np.frombuffer(data, np.dtype(dtype), int(np.prod(shape)), start + at).reshape(shape)
+            arrays[name] = np.frombuffer(
+                data, np.dtype(dtype), int(np.prod(shape)), start + at
+            ).reshape(shape)
         x = Sampled(**{name: arrays[name] for name in FIELDS})
         V, N = x.vertices.shape[0], x.samples.shape[0]
         consistent = (
@@ -208,7 +228,9 @@ class PreparedShapes(collections.abc.Sequence):
     context manager (or call ``close()``) to remove a temporary folder.
     """
 
-    def __init__(self, paths, *, n_samples: int = 50, normalize: str = "area", cache=None, **load_options):
+    def __init__(
+        self, paths, *, n_samples: int = 50, normalize: str = "area", cache=None, **load_options
+    ):
         from ._checks import positive_int
 
         if normalize not in NORMALIZATIONS:
@@ -223,7 +245,10 @@ class PreparedShapes(collections.abc.Sequence):
             try:
                 os.makedirs(folder, exist_ok=True)
             except OSError as err:
-                warnings.warn(f"gmds_jax: shape cache disabled, cannot create {folder}: {err.strerror}", stacklevel=2)
+                warnings.warn(
+                    f"gmds_jax: shape cache disabled, cannot create {folder}: {err.strerror}",
+                    stacklevel=2,
+                )
                 folder = None
         if folder is None:
             self._temporary = tempfile.mkdtemp(prefix="gmds_jax_shapes_")
@@ -242,11 +267,15 @@ class PreparedShapes(collections.abc.Sequence):
     def _entry(self, k: int) -> str:
         if k not in self._keys:
             h = hashlib.sha256(_file_digest(self.paths[k]).encode())
-            h.update(repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode())
+            h.update(
+                repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode()
+            )
             h.update(_preparation_digest().encode())
             self._keys[k] = h.hexdigest()
         # one subfolder per version of the preparing code: older versions' folders can be deleted
-        return os.path.join(self.folder, _preparation_digest()[:16], self._keys[k][:2], self._keys[k] + SUFFIX)
+        return os.path.join(
+            self.folder, _preparation_digest()[:16], self._keys[k][:2], self._keys[k] + SUFFIX
+        )
 
     def _index(self, k) -> int:
         k = int(k)
@@ -274,7 +303,9 @@ class PreparedShapes(collections.abc.Sequence):
         if k not in self._warned:
             self._warned.add(k)
             for category, message in warned:
-                warnings.warn(f"{self.paths[k]}: {message}", _warning_category(category), stacklevel=3)
+                warnings.warn(
+                    f"{self.paths[k]}: {message}", _warning_category(category), stacklevel=3
+                )
 
     def info(self, k) -> dict:
         """{"fingerprint", "n_vertices", "n_faces", "fan_width"} of shape ``k`` (prepared if
@@ -295,16 +326,26 @@ class PreparedShapes(collections.abc.Sequence):
             warnings.simplefilter("always")
             try:
                 shape = load_shape(path, **self.load_options)
-                scale = 1.0 / float(np.sum(np.asarray(shape.areas))) ** 0.5 if self.normalize == "area" else None
+                scale = (
+                    1.0 / float(np.sum(np.asarray(shape.areas))) ** 0.5
+                    if self.normalize == "area"
+                    else None
+                )
                 x = sampled(shape, self.n_samples, scale=scale)
             except ValueError as err:
                 raise ValueError(f"{path}: {err}") from None
-        warned = [(w.category.__name__, str(w.message)) for w in caught if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
+        warned = [
+            (w.category.__name__, str(w.message))
+            for w in caught
+            if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))
+        ]
         x = Sampled(**{name: np.asarray(getattr(x, name)) for name in FIELDS})
         try:
             save_prepared(entry, x, warned)
         except OSError as err:  # an unwritable cache costs only the caching
-            warnings.warn(f"gmds_jax: could not store a prepared shape in {self.folder}: {err}", stacklevel=3)
+            warnings.warn(
+                f"gmds_jax: could not store a prepared shape in {self.folder}: {err}", stacklevel=3
+            )
         self.prepared += 1
         return x, warned
 

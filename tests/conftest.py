@@ -21,7 +21,9 @@ def _caches_in_temporary_folders(tmp_path_factory):
             os.environ[env] = value
 
 
-def regular_polygon(n: int, radius: float = 1.0, center=(0.0, 0.0), phase: float = 0.0) -> np.ndarray:
+def regular_polygon(
+    n: int, radius: float = 1.0, center=(0.0, 0.0), phase: float = 0.0
+) -> np.ndarray:
     t = phase + 2 * np.pi * np.arange(n) / n
     return np.stack([center[0] + radius * np.cos(t), center[1] + radius * np.sin(t)], 1)
 

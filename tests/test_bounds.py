@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import gmds_jax as gj
-from gmds_jax import datasets
 from gmds_jax.solvers.bounds import GRID, gh_lower_bound
 from gmds_jax.solvers.embedding import MeshPoints
 from gmds_jax.solvers.gh import correspondence_tables
@@ -32,6 +31,7 @@ def exact_gh(DX, DY) -> float:
 
 def exact_distance_set_bound(DX, DY) -> float:
     """½ max{max_x min_y H, max_y min_x H} with H the exact Hausdorff distance of two rows."""
+
     def hausdorff(a, b):
         d = np.abs(a[:, None] - b[None, :])
         return max(d.min(1).max(), d.min(0).max())
@@ -78,7 +78,10 @@ def test_bound_on_shape_geodesics_is_symmetric_and_near_the_exact_bound(small_sh
     # eccentricity bound), the distance-set bound is well above the eccentricity bound here,
     # so the grid evaluation is what is tested.
     # two poses of one class, sampled at different densities
-    DX, DY = (np.asarray(gj.sampled(small_shapes[k], n).sample_geodesics(), np.float64) for k, n in zip((0, 1), sizes))
+    DX, DY = (
+        np.asarray(gj.sampled(small_shapes[k], n).sample_geodesics(), np.float64)
+        for k, n in zip((0, 1), sizes)
+    )
     lb = _bound(DX, DY)
     assert lb == _bound(DY, DX)  # both directions of the max count
     step = max(DX.max(), DY.max()) / (GRID - 1)
@@ -136,7 +139,9 @@ def test_the_tables_are_those_of_the_reported_distance(pairs):
     f, g = MeshPoints(r.f_triangles, r.f_barycentric), MeshPoints(r.g_triangles, r.g_barycentric)
     T_A, T_B = correspondence_tables(A, B, f, g)
     assert T_A.shape == T_B.shape == (40, 40)
-    np.testing.assert_allclose(0.5 * float(jnp.max(jnp.abs(T_B - T_A))), float(r.distance), rtol=1e-6)
+    np.testing.assert_allclose(
+        0.5 * float(jnp.max(jnp.abs(T_B - T_A))), float(r.distance), rtol=1e-6
+    )
     np.testing.assert_array_equal(np.diag(np.asarray(T_A)), 0.0)
     assert float(gh_lower_bound(T_A, T_B)) == pytest.approx(float(r.lower_bound), abs=1e-6)
 
@@ -164,7 +169,35 @@ def test_matrix_command_writes_lower_bounds(tmp_path):
     for k in range(3):
         Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
     out = tmp_path / "D.npy"
-    assert main(["matrix", str(folder), "--out", str(out), "--n-vertices", "300", "--n-samples", "20", "--lower-bounds"]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                "--out",
+                str(out),
+                "--n-vertices",
+                "300",
+                "--n-samples",
+                "20",
+                "--lower-bounds",
+            ]
+        )
+        == 0
+    )
     D, L = np.load(out), np.load(tmp_path / "D.lower.npy")
     assert L.shape == D.shape == (3, 3) and np.all(L <= D) and L[0, 2] > 0
-    assert main(["matrix", str(folder), "--out", str(tmp_path / "C.npy"), "--kind", "cf", "--lower-bounds"]) == 2
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                "--out",
+                str(tmp_path / "C.npy"),
+                "--kind",
+                "cf",
+                "--lower-bounds",
+            ]
+        )
+        == 2
+    )

@@ -12,9 +12,23 @@ from gmds_jax import datasets
 from gmds_jax.cli import main
 
 
-@pytest.mark.parametrize("args", [["--help"], ["shape", "--help"], ["demo", "--help"], ["compare", "--help"], ["matrix", "--help"], ["correspond", "--help"], ["partial", "--help"], ["evaluate", "--help"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--help"],
+        ["shape", "--help"],
+        ["demo", "--help"],
+        ["compare", "--help"],
+        ["matrix", "--help"],
+        ["correspond", "--help"],
+        ["partial", "--help"],
+        ["evaluate", "--help"],
+    ],
+)
 def test_help(args):
-    out = subprocess.run([sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True
+    )
     assert "usage: gmds-jax" in out.stdout
 
 
@@ -23,7 +37,9 @@ def test_shape_command_writes_a_plot(tmp_path, capsys):
     img = tmp_path / "antler.png"
     Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(img)
     out = tmp_path / "fig.png"
-    assert main(["shape", str(img), "--plot", str(out), "--n-vertices", "300", "--samples", "20"]) == 0
+    assert (
+        main(["shape", str(img), "--plot", str(out), "--n-vertices", "300", "--samples", "20"]) == 0
+    )
     info = json.loads(capsys.readouterr().out)
     assert abs(info["vertices"] / 300 - 1) <= 0.1 and info["area"] > 0
     assert out.stat().st_size > 10_000
@@ -46,7 +62,9 @@ def test_files_are_written_completely_or_not_at_all(tmp_path):
             with open(tmp, "w") as fh:
                 fh.write('{"half": ')
             raise RuntimeError("interrupted while writing")
-    assert not target.exists() and not list(target.parent.iterdir())  # no partial file, no temp left
+    assert not target.exists() and not list(
+        target.parent.iterdir()
+    )  # no partial file, no temp left
     target.write_text("old")
     with atomic_path(target) as tmp:
         with open(tmp, "w") as fh:
@@ -71,7 +89,11 @@ def test_demo_writes_report(tmp_path):
 @pytest.fixture(scope="module")
 def image_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("shapes")
-    for name, cls, seed in (("b_quad1.png", "quadruped", 10), ("a_quad0.png", "quadruped", 11), ("c_antler.png", "antler", 20)):
+    for name, cls, seed in (
+        ("b_quad1.png", "quadruped", 10),
+        ("a_quad0.png", "quadruped", 11),
+        ("c_antler.png", "antler", 20),
+    ):
         art = datasets.articulated_shape(cls, seed=seed)
         Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(folder / name)
     return folder
@@ -82,14 +104,36 @@ def test_compare_json_has_the_contract_keys(image_folder, capsys):
     assert main(["compare", str(a), str(b), "--json", "--n-vertices", "450"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert {"gromov_hausdorff", "canonical_forms", "salukwadze", "seconds"} <= set(info)
-    assert info["gromov_hausdorff"] > 0 and info["canonical_forms"] > 0 and info["units"] == "unit-area shapes"
+    assert (
+        info["gromov_hausdorff"] > 0
+        and info["canonical_forms"] > 0
+        and info["units"] == "unit-area shapes"
+    )
     assert 0 < info["salukwadze"] <= 1
 
 
 def test_partial_command_writes_frontier_figure(image_folder, tmp_path, capsys):
     a, b = image_folder / "a_quad0.png", image_folder / "b_quad1.png"
     fig = tmp_path / "partial.png"
-    assert main(["partial", str(a), str(b), "--json", "--plot", str(fig), "--n-vertices", "450", "--lambdas", "0", "0.1", "0.2"]) == 0
+    assert (
+        main(
+            [
+                "partial",
+                str(a),
+                str(b),
+                "--json",
+                "--plot",
+                str(fig),
+                "--n-vertices",
+                "450",
+                "--lambdas",
+                "0",
+                "0.1",
+                "0.2",
+            ]
+        )
+        == 0
+    )
     info = json.loads(capsys.readouterr().out)
     assert info["lambdas"] == [0.0, 0.1, 0.2] and len(info["epsilons"]) == 3
     assert info["epsilons"][0] >= info["epsilons"][1] >= info["epsilons"][2] > 0
@@ -103,19 +147,79 @@ def test_partial_command_writes_frontier_figure(image_folder, tmp_path, capsys):
 def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
     out = tmp_path / "D.npy"
     space = tmp_path / "space.png"
-    assert main(["matrix", str(image_folder), "--out", str(out), "--plot", str(space), "--n-vertices", "450"]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(image_folder),
+                "--out",
+                str(out),
+                "--plot",
+                str(space),
+                "--n-vertices",
+                "450",
+            ]
+        )
+        == 0
+    )
     D = np.load(out)
     names = (tmp_path / "D.names.txt").read_text().split()
     assert names == ["a_quad0.png", "b_quad1.png", "c_antler.png"]  # sorted file names
     assert D.shape == (3, 3) and np.array_equal(D, D.T) and D[0, 1] < D[0, 2]
     assert space.stat().st_size > 5_000
     fig = tmp_path / "corr.png"
-    assert main(["correspond", str(image_folder / "a_quad0.png"), str(image_folder / "b_quad1.png"), "--plot", str(fig), "--n-vertices", "450"]) == 0
+    assert (
+        main(
+            [
+                "correspond",
+                str(image_folder / "a_quad0.png"),
+                str(image_folder / "b_quad1.png"),
+                "--plot",
+                str(fig),
+                "--n-vertices",
+                "450",
+            ]
+        )
+        == 0
+    )
     assert fig.stat().st_size > 10_000
     # Partial: the Salukwadze matrix (same two shapes nearly isometric, the antler far).
     part = tmp_path / "P.npy"
-    assert main(["matrix", str(image_folder), "--out", str(part), "--kind", "partial", "--n-vertices", "450"]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(image_folder),
+                "--out",
+                str(part),
+                "--kind",
+                "partial",
+                "--n-vertices",
+                "450",
+            ]
+        )
+        == 0
+    )
     P = np.load(part)
-    assert P.shape == (3, 3) and np.array_equal(P, P.T) and np.all(np.diag(P) == 0) and P[0, 1] < P[0, 2]
-    assert main(["matrix", str(image_folder), "--out", str(tmp_path / "bad.npy"), "--kind", "partial", "--n-samples", "0"]) == 2
+    assert (
+        P.shape == (3, 3)
+        and np.array_equal(P, P.T)
+        and np.all(np.diag(P) == 0)
+        and P[0, 1] < P[0, 2]
+    )
+    assert (
+        main(
+            [
+                "matrix",
+                str(image_folder),
+                "--out",
+                str(tmp_path / "bad.npy"),
+                "--kind",
+                "partial",
+                "--n-samples",
+                "0",
+            ]
+        )
+        == 2
+    )
     assert not (tmp_path / "bad.npy").exists()

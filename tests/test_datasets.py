@@ -36,7 +36,9 @@ def test_correspondence_is_rigid_per_part():
     # identity on the same shape
     np.testing.assert_allclose(datasets.correspondence(a, a, pts), pts, atol=1e-9)
     # inside the target shape (up to a pixel at the border)
-    inside = ndimage.binary_dilation(b.mask, iterations=2)[np.rint(mapped[:, 1]).astype(int), np.rint(mapped[:, 0]).astype(int)]
+    inside = ndimage.binary_dilation(b.mask, iterations=2)[
+        np.rint(mapped[:, 1]).astype(int), np.rint(mapped[:, 0]).astype(int)
+    ]
     assert inside.mean() > 0.98
     # distances between points of the same part are preserved (isometric parts)
     part = a.labels[pts[:, 1].astype(int), pts[:, 0].astype(int)]

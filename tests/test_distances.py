@@ -48,7 +48,9 @@ def test_distance_is_exactly_symmetric(quads):
     assert float(ab.distance) == float(ba.distance)
     np.testing.assert_array_equal(np.asarray(ab.f_points), np.asarray(ba.g_points))
     assert ab.points_a.shape == (50, 2) and ab.f_barycentric.shape == (50, 3)
-    assert float(ab.distance) == pytest.approx(0.5 * max(float(ab.dis_f), float(ab.dis_g), float(ab.dis_fg)))
+    assert float(ab.distance) == pytest.approx(
+        0.5 * max(float(ab.dis_f), float(ab.dis_g), float(ab.dis_fg))
+    )
 
 
 @pytest.mark.parametrize("fixture", ["quads", "antlers"])
@@ -108,7 +110,11 @@ def test_preparing_shapes_of_new_sizes_compiles_nothing(quads, antlers, caplog):
 
     from gmds_jax.pairwise import _group_stacks
 
-    shapes = [quads[1][0], antlers[1][0], gj.load_shape(datasets.articulated_shape("star", seed=5).mask, n_vertices=333)]
+    shapes = [
+        quads[1][0],
+        antlers[1][0],
+        gj.load_shape(datasets.articulated_shape("star", seed=5).mask, n_vertices=333),
+    ]
     with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
         caplog.clear()
         prepared = gj.pairwise.prepare_shapes(shapes, 20)
@@ -117,7 +123,9 @@ def test_preparing_shapes_of_new_sizes_compiles_nothing(quads, antlers, caplog):
     assert not compiled, compiled
     for x, g, k in zip(prepared, group, position):  # each shape sits in its stack, padded
         V = x.vertices.shape[0]
-        np.testing.assert_array_equal(np.asarray(stacks[g].geodesics[k, :V, :V]), np.asarray(x.geodesics))
+        np.testing.assert_array_equal(
+            np.asarray(stacks[g].geodesics[k, :V, :V]), np.asarray(x.geodesics)
+        )
         assert not np.any(np.asarray(stacks[g].valid[k, V:]))
 
 
@@ -142,7 +150,9 @@ def test_gradient_of_the_smooth_distance_matches_finite_differences():
         shapes.append(gj.load_shape(art2.mask, n_vertices=120, dtype=jnp.float64))
         A, B = (gj.sampled(s, 12) for s in shapes)
         opts = dict(rounds=40, sweeps=5, init_points=4, candidates=4)
-        value = jax.jit(lambda DA, DB: gj.smooth_distance(eqx_set(A, DA), eqx_set(B, DB), loss="l2", **opts))
+        value = jax.jit(
+            lambda DA, DB: gj.smooth_distance(eqx_set(A, DA), eqx_set(B, DB), loss="l2", **opts)
+        )
         gA, gB = jax.grad(value, argnums=(0, 1))(A.geodesics, B.geodesics)
         rng = np.random.default_rng(0)
         # directional finite differences along symmetric random perturbations
@@ -186,11 +196,15 @@ def test_bad_input():
     nan = eqx_set(small, small.geodesics.at[0, 1].set(jnp.nan))
     with pytest.raises(ValueError, match="non-finite"):
         gj.gromov_hausdorff(nan, big, n_samples=10)
-    nan_prepared = eqx_set(gj.sampled(small, 10), gj.sampled(small, 10).geodesics.at[3, 2].set(jnp.inf))
+    nan_prepared = eqx_set(
+        gj.sampled(small, 10), gj.sampled(small, 10).geodesics.at[3, 2].set(jnp.inf)
+    )
     with pytest.raises(ValueError, match="non-finite"):
         gj.gromov_hausdorff(big, nan_prepared, n_samples=10)
     with jax.enable_x64(True):
-        big64 = gj.load_shape(datasets.articulated_shape("snake", seed=1).mask, n_vertices=60, dtype=jnp.float64)
+        big64 = gj.load_shape(
+            datasets.articulated_shape("snake", seed=1).mask, n_vertices=60, dtype=jnp.float64
+        )
     with pytest.raises(ValueError, match="different dtypes"):
         gj.gromov_hausdorff(small, big64, n_samples=10)
     with pytest.raises(ValueError, match="kind must be"):

@@ -13,7 +13,10 @@ from gmds_jax.problems import sampled
 
 @pytest.fixture(scope="module")
 def pair():
-    return tuple(gj.load_shape(datasets.articulated_shape(c, seed=s).mask, n_vertices=150) for c, s in (("quadruped", 1), ("star", 2)))
+    return tuple(
+        gj.load_shape(datasets.articulated_shape(c, seed=s).mask, n_vertices=150)
+        for c, s in (("quadruped", 1), ("star", 2))
+    )
 
 
 def test_very_few_samples_solve(pair):
@@ -21,7 +24,9 @@ def test_very_few_samples_solve(pair):
     itself, symmetric."""
     a, b = pair
     d = gj.gromov_hausdorff(a, b, n_samples=3)
-    assert float(d.distance) > 0 and float(gj.gromov_hausdorff(b, a, n_samples=3).distance) == float(d.distance)
+    assert float(d.distance) > 0 and float(
+        gj.gromov_hausdorff(b, a, n_samples=3).distance
+    ) == float(d.distance)
     assert float(gj.gromov_hausdorff(a, a, n_samples=3).distance) == 0.0
 
 
@@ -60,17 +65,25 @@ def test_sample_count_as_a_jax_integer(pair):
 def test_bad_gmds_options(pair, options, match):
     with pytest.raises(ValueError, match=match):
         gj.gromov_hausdorff(*pair, **options)
-    if "lambdas" not in options:  # GMDSOptions validates itself: building it directly checks the same
+    if (
+        "lambdas" not in options
+    ):  # GMDSOptions validates itself: building it directly checks the same
         with pytest.raises(ValueError, match=match):
             gj.GMDSOptions(**options)
 
 
 def test_gmds_options_store_plain_numbers():
     # numpy scalars become Python numbers, so equal options hash equal (one compiled program)
-    opts = gj.GMDSOptions(rounds=np.int64(3), mixed_weight=np.float32(0.5), reflections=np.bool_(False))
+    opts = gj.GMDSOptions(
+        rounds=np.int64(3), mixed_weight=np.float32(0.5), reflections=np.bool_(False)
+    )
     assert opts == gj.GMDSOptions(rounds=3, mixed_weight=0.5, reflections=False)
     assert hash(opts) == hash(gj.GMDSOptions(rounds=3, mixed_weight=0.5, reflections=False))
-    assert type(opts.rounds) is int and type(opts.mixed_weight) is float and type(opts.reflections) is bool
+    assert (
+        type(opts.rounds) is int
+        and type(opts.mixed_weight) is float
+        and type(opts.reflections) is bool
+    )
     with pytest.raises(ValueError, match="searches candidates\\*\\*init_points"):
         gj.GMDSOptions(init="exhaustive", init_points=10)
     with pytest.raises(ValueError, match="hypotheses must be 1 to 4"):
@@ -124,8 +137,15 @@ def test_bad_pairwise_options(pair, kwargs, match):
 
 @pytest.mark.parametrize("bad", ["mask", "path", "polygon"])
 def test_pairwise_of_non_shapes_is_a_type_error(pair, bad):
-    x = {"mask": datasets.articulated_shape("star", seed=0).mask, "path": "star.png", "polygon": np.eye(3)[:, :2]}[bad]
-    for f in (lambda: gj.pairwise_distances([pair[0], x], progress=False), lambda: gj.gromov_hausdorff(pair[0], x)):
+    x = {
+        "mask": datasets.articulated_shape("star", seed=0).mask,
+        "path": "star.png",
+        "polygon": np.eye(3)[:, :2],
+    }[bad]
+    for f in (
+        lambda: gj.pairwise_distances([pair[0], x], progress=False),
+        lambda: gj.gromov_hausdorff(pair[0], x),
+    ):
         with pytest.raises(TypeError, match="expected a Shape"):
             f()
 
@@ -160,13 +180,25 @@ def test_smooth_distance_names_what_it_takes(pair):
         (lambda a: gj.plot.plot_shape(a, source=10**6), "source must be a vertex index"),
         (lambda a: gj.plot.plot_shape(a, source=-1), "source must be a vertex index"),
         (lambda a: gj.plot.plot_shape(a, source=2.0), "source must be a vertex index"),
-        (lambda a: gj.plot.plot_shape(a, samples=[0, 10**6]), "samples must be a 1-D array of vertex indices"),
-        (lambda a: gj.plot.plot_shape(a, samples=[0.5]), "samples must be a 1-D array of vertex indices"),
+        (
+            lambda a: gj.plot.plot_shape(a, samples=[0, 10**6]),
+            "samples must be a 1-D array of vertex indices",
+        ),
+        (
+            lambda a: gj.plot.plot_shape(a, samples=[0.5]),
+            "samples must be a 1-D array of vertex indices",
+        ),
         (lambda a: gj.plot.plot_shape_space(np.zeros((1, 1))), "K >= 2"),
         (lambda a: gj.plot.plot_shape_space(np.zeros((3, 4))), "square"),
         (lambda a: gj.plot.plot_shape_space(np.full((3, 3), np.nan)), "non-finite"),
-        (lambda a: gj.plot.plot_shape_space(np.zeros((3, 3)), labels=[1]), "1 labels for a 3×3 matrix"),
-        (lambda a: gj.plot.save_figure(gj.plot._pyplot().figure(), "figure.xyz"), "unsupported extension .xyz"),
+        (
+            lambda a: gj.plot.plot_shape_space(np.zeros((3, 3)), labels=[1]),
+            "1 labels for a 3×3 matrix",
+        ),
+        (
+            lambda a: gj.plot.save_figure(gj.plot._pyplot().figure(), "figure.xyz"),
+            "unsupported extension .xyz",
+        ),
         (lambda a: datasets.make_dataset(["star"], 0), "n_poses must be a positive integer"),
         (lambda a: datasets.make_dataset(["unicorn"], 2), "unknown class 'unicorn'"),
     ],

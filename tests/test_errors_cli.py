@@ -52,17 +52,39 @@ def _unwritable_folders(tmp_path):
         lambda img, out: ["matrix", str(img), "--out", out + "/D.npy"],
         lambda img, out: ["matrix", str(img), "--out", "D.npy", "--plot", out + "/space.png"],
         lambda img, out: ["shape", str(img / "a_quad.png"), "--plot", out + "/fig.png"],
-        lambda img, out: ["compare", str(img / "a_quad.png"), str(img / "b_star.png"), "--plot", out + "/c.png"],
-        lambda img, out: ["correspond", str(img / "a_quad.png"), str(img / "b_star.png"), "--plot", out + "/c.png"],
-        lambda img, out: ["partial", str(img / "a_quad.png"), str(img / "b_star.png"), "--plot", out + "/p.svg"],
+        lambda img, out: [
+            "compare",
+            str(img / "a_quad.png"),
+            str(img / "b_star.png"),
+            "--plot",
+            out + "/c.png",
+        ],
+        lambda img, out: [
+            "correspond",
+            str(img / "a_quad.png"),
+            str(img / "b_star.png"),
+            "--plot",
+            out + "/c.png",
+        ],
+        lambda img, out: [
+            "partial",
+            str(img / "a_quad.png"),
+            str(img / "b_star.png"),
+            "--plot",
+            out + "/p.svg",
+        ],
         lambda img, out: ["demo", "--out", out],
     ],
 )
-def test_unwritable_outputs_are_refused_before_any_work(images, tmp_path, capsys, no_work, command, where):
+def test_unwritable_outputs_are_refused_before_any_work(
+    images, tmp_path, capsys, no_work, command, where
+):
     out = _unwritable_folders(tmp_path)[where]
     assert main(command(images, out)) == 2
     message = _error(capsys)
-    assert out in message or os.path.dirname(out) in message  # the user's path, not a temporary file
+    assert (
+        out in message or os.path.dirname(out) in message
+    )  # the user's path, not a temporary file
     assert ".tmp" not in message and "/." not in message
 
 
@@ -71,13 +93,41 @@ def test_unwritable_outputs_are_refused_before_any_work(images, tmp_path, capsys
     [
         (lambda img, tmp: ["matrix", str(img), "--out", str(tmp)], "is a directory"),
         (lambda img, tmp: ["matrix", str(img), "--out", ""], "empty"),
-        (lambda img, tmp: ["matrix", str(img), "--out", str(tmp / "D.npy"), "--plot", str(tmp / "s.xyz")], "unsupported file type .xyz"),
-        (lambda img, tmp: ["correspond", str(img / "a_quad.png"), str(img / "b_star.png"), "--plot", str(tmp / "c.xyz")], "unsupported file type"),
+        (
+            lambda img, tmp: [
+                "matrix",
+                str(img),
+                "--out",
+                str(tmp / "D.npy"),
+                "--plot",
+                str(tmp / "s.xyz"),
+            ],
+            "unsupported file type .xyz",
+        ),
+        (
+            lambda img, tmp: [
+                "correspond",
+                str(img / "a_quad.png"),
+                str(img / "b_star.png"),
+                "--plot",
+                str(tmp / "c.xyz"),
+            ],
+            "unsupported file type",
+        ),
         (lambda img, tmp: ["shape", str(img / "a_quad.png"), "--plot", str(tmp)], "is a directory"),
         (lambda img, tmp: ["demo", "--out", str(img / "a_quad.png")], "not a folder"),
-        (lambda img, tmp: ["demo", "--out", str(tmp / "d"), "--classes", "human", "unicorn"], "unknown class(es) 'unicorn'"),
-        (lambda img, tmp: ["matrix", str(tmp / "missing"), "--out", str(tmp / "D.npy")], "not a directory"),
-        (lambda img, tmp: ["matrix", str(img / "a_quad.png"), "--out", str(tmp / "D.npy")], "not a directory"),
+        (
+            lambda img, tmp: ["demo", "--out", str(tmp / "d"), "--classes", "human", "unicorn"],
+            "unknown class(es) 'unicorn'",
+        ),
+        (
+            lambda img, tmp: ["matrix", str(tmp / "missing"), "--out", str(tmp / "D.npy")],
+            "not a directory",
+        ),
+        (
+            lambda img, tmp: ["matrix", str(img / "a_quad.png"), "--out", str(tmp / "D.npy")],
+            "not a directory",
+        ),
     ],
 )
 def test_bad_output_and_input_locations(images, tmp_path, capsys, no_work, argv, expected):
@@ -114,7 +164,21 @@ def test_bad_option_values_are_refused_by_the_parser(capsys, no_work, argv, opti
 
 def test_source_vertex_is_checked_before_any_output(images, tmp_path, capsys):
     fig = tmp_path / "fig.png"
-    assert main(["shape", str(images / "a_quad.png"), "--source", "99999", "--n-vertices", "200", "--plot", str(fig)]) == 2
+    assert (
+        main(
+            [
+                "shape",
+                str(images / "a_quad.png"),
+                "--source",
+                "99999",
+                "--n-vertices",
+                "200",
+                "--plot",
+                str(fig),
+            ]
+        )
+        == 2
+    )
     captured = capsys.readouterr()
     assert captured.out == "" and "--source 99999 is not a vertex: the mesh has" in captured.err
     assert not fig.exists()
@@ -125,21 +189,64 @@ def test_compare_checks_the_canonical_forms_samples_before_solving(images, capsy
         raise AssertionError("solved before checking")
 
     monkeypatch.setattr(gmds_jax, "gromov_hausdorff", solve)
-    assert main(["compare", str(images / "a_quad.png"), str(images / "b_star.png"), "--n-vertices", "80"]) == 2
+    assert (
+        main(
+            [
+                "compare",
+                str(images / "a_quad.png"),
+                str(images / "b_star.png"),
+                "--n-vertices",
+                "80",
+            ]
+        )
+        == 2
+    )
     assert "canonical-forms distance uses 100 samples" in _error(capsys)
 
 
 def test_matrix_skips_its_own_outputs_and_names_bad_files(images, tmp_path, capsys):
     folder = tmp_path / "shapes"
     shutil.copytree(images, folder)
-    shutil.copy(folder / "a_quad.png", folder / "space.png")  # an earlier run's figure, inside the folder
+    shutil.copy(
+        folder / "a_quad.png", folder / "space.png"
+    )  # an earlier run's figure, inside the folder
     out = folder / "D.npy"
-    assert main(["matrix", str(folder), "--out", str(out), "--plot", str(folder / "space.png"), "--n-vertices", "200", "--n-samples", "10"]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                "--out",
+                str(out),
+                "--plot",
+                str(folder / "space.png"),
+                "--n-vertices",
+                "200",
+                "--n-samples",
+                "10",
+            ]
+        )
+        == 0
+    )
     assert "skipping this command's own output(s)" in capsys.readouterr().err
     assert (folder / "D.names.txt").read_text().split() == ["a_quad.png", "b_star.png"]
     # A file that is not an image: the error names it, on its own line (the progress bar ended).
     (folder / "c_broken.png").write_bytes(b"not a png")
-    assert main(["matrix", str(folder), "--out", str(tmp_path / "E.npy"), "--n-vertices", "200", "--n-samples", "10"]) == 2
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                "--out",
+                str(tmp_path / "E.npy"),
+                "--n-vertices",
+                "200",
+                "--n-samples",
+                "10",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     last = err.strip().splitlines()[-1]
     assert last.startswith("gmds-jax matrix: error: ") and "c_broken.png" in last
@@ -147,7 +254,9 @@ def test_matrix_skips_its_own_outputs_and_names_bad_files(images, tmp_path, caps
 
 
 def test_check_output_helpers(tmp_path):
-    assert check_output_path(tmp_path / "new" / "deeper" / "f.npy") == str(tmp_path / "new" / "deeper" / "f.npy")
+    assert check_output_path(tmp_path / "new" / "deeper" / "f.npy") == str(
+        tmp_path / "new" / "deeper" / "f.npy"
+    )
     assert not (tmp_path / "new").exists()  # checking creates nothing
     assert check_output_folder(tmp_path / "out") == str(tmp_path / "out")
     with pytest.raises(ValueError, match="unsupported file type .txt"):

@@ -69,7 +69,9 @@ def _folded(seed):
     rng = np.random.default_rng(seed)
     v, f = _grid(4, 4)
     v = v.copy()
-    v[rng.integers(1, 4) * 5 + rng.integers(1, 4)] += rng.choice([-1, 1], 2) * rng.uniform(1.5, 2.5, 2)
+    v[rng.integers(1, 4) * 5 + rng.integers(1, 4)] += rng.choice([-1, 1], 2) * rng.uniform(
+        1.5, 2.5, 2
+    )
     return v, f
 
 
@@ -78,7 +80,9 @@ def _zero_area_face(seed):
     rng = np.random.default_rng(seed)
     v, f = _grid(3, 3)
     i = rng.integers(3)  # bottom edge (i, 0)-(i+1, 0)
-    return np.concatenate([v, [[i + 0.5, 0.0]]]), np.concatenate([f, [[i * 4, (i + 1) * 4, len(v)]]])
+    return np.concatenate([v, [[i + 0.5, 0.0]]]), np.concatenate(
+        [f, [[i * 4, (i + 1) * 4, len(v)]]]
+    )
 
 
 def _pinched_hole(seed):
@@ -100,7 +104,9 @@ def _slit(seed):
     nx, ny = 4, 4
     v, f = _grid(nx, ny)
     c, length = rng.integers(1, nx), rng.integers(1, ny)
-    cut = c * (ny + 1) + np.arange(length)  # (c, 0) .. (c, length - 1); (c, length) stays one vertex
+    cut = c * (ny + 1) + np.arange(
+        length
+    )  # (c, 0) .. (c, length - 1); (c, length) stays one vertex
     copy = np.full(len(v), -1)
     copy[cut] = len(v) + np.arange(length)
     f = f.copy()
@@ -142,7 +148,10 @@ def _branched_double_cover(seed):
                 def v(a, b):
                     return vertex(1 - sheet if below and b == 0 and abs(a) < slit else sheet, a, b)
 
-                faces += [[v(i, j), v(i + 1, j), v(i + 1, j + 1)], [v(i, j), v(i + 1, j + 1), v(i, j + 1)]]
+                faces += [
+                    [v(i, j), v(i + 1, j), v(i + 1, j + 1)],
+                    [v(i, j), v(i + 1, j + 1), v(i, j + 1)],
+                ]
     vertices = np.array([[i, j] for (_, i, j) in ids], float)  # in id order
     return vertices, np.array(faces)
 
@@ -164,7 +173,10 @@ BROKEN = [
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("make, problem", BROKEN, ids=[m.__name__[1:] for m, _ in BROKEN])
 def test_exact_refuses_meshes_that_are_not_one_polygon(make, problem, seed):
-    with pytest.raises(ValueError, match=rf"method='exact'\): the mesh must be one polygon region .*{problem}.*method='marching' works"):
+    with pytest.raises(
+        ValueError,
+        match=rf"method='exact'\): the mesh must be one polygon region .*{problem}.*method='marching' works",
+    ):
         gj.geodesic_matrix(make(seed), method="exact")
 
 
@@ -186,13 +198,25 @@ def test_marching_on_separate_pieces_is_inf_across_them():
 def test_marching_leaves_unused_vertices_out():
     v, f = _grid(3, 3)
     d = np.asarray(gj.geodesic_matrix((v, f), method="marching"))
-    d_extra = np.asarray(gj.geodesic_matrix((np.concatenate([v, [[1.5, 1.5]]]), f), method="marching"))
+    d_extra = np.asarray(
+        gj.geodesic_matrix((np.concatenate([v, [[1.5, 1.5]]]), f), method="marching")
+    )
     np.testing.assert_array_equal(d_extra[:-1, :-1], d)
-    assert np.isinf(d_extra[-1, :-1]).all() and np.isinf(d_extra[:-1, -1]).all() and d_extra[-1, -1] == 0
+    assert (
+        np.isinf(d_extra[-1, :-1]).all()
+        and np.isinf(d_extra[:-1, -1]).all()
+        and d_extra[-1, -1] == 0
+    )
 
 
 def _square_with_hole():
-    return gj.load_shape([np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]]), np.array([[4.0, 4], [6, 4], [6, 6], [4, 6]])], n_vertices=100)
+    return gj.load_shape(
+        [
+            np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]]),
+            np.array([[4.0, 4], [6, 4], [6, 6], [4, 6]]),
+        ],
+        n_vertices=100,
+    )
 
 
 def test_exact_on_a_polygon_with_a_hole_is_unchanged():
@@ -200,13 +224,17 @@ def test_exact_on_a_polygon_with_a_hole_is_unchanged():
     v, f = np.asarray(shape.vertices, float), np.asarray(shape.faces)
     d = np.asarray(gj.geodesic_matrix((v, f), method="exact"))
     at = {tuple(p): k for k, p in enumerate(v.tolist())}
-    assert d[at[(4.0, 4.0)], at[(6.0, 6.0)]] == pytest.approx(4.0, rel=1e-6)  # around the hole, via a corner
+    assert d[at[(4.0, 4.0)], at[(6.0, 6.0)]] == pytest.approx(
+        4.0, rel=1e-6
+    )  # around the hole, via a corner
     euclid = np.linalg.norm(v[:, None] - v[None], axis=-1)
     low = v[:, 1] <= 4  # the strip under the hole is convex
     np.testing.assert_allclose(d[np.ix_(low, low)], euclid[np.ix_(low, low)], rtol=1e-5, atol=1e-4)
     assert np.all(d >= euclid - 1e-4) and np.isfinite(d).all()
     # the same mesh with clockwise triangles is the same region
-    np.testing.assert_array_equal(np.asarray(gj.geodesic_matrix((v, f[:, ::-1]), method="exact")), d)
+    np.testing.assert_array_equal(
+        np.asarray(gj.geodesic_matrix((v, f[:, ::-1]), method="exact")), d
+    )
 
 
 def test_library_meshes_are_one_polygon(horse_mask):
@@ -223,7 +251,13 @@ def test_library_meshes_are_one_polygon(horse_mask):
 @pytest.mark.parametrize("method", geo.METHODS)
 @pytest.mark.parametrize(
     "chunk, problem",
-    [(-1, "must be >= 1, got -1"), (0, "must be >= 1, got 0"), (1.5, "must be an integer"), (True, "must be an integer"), ("8", "must be an integer")],
+    [
+        (-1, "must be >= 1, got -1"),
+        (0, "must be >= 1, got 0"),
+        (1.5, "must be an integer"),
+        (True, "must be an integer"),
+        ("8", "must be an integer"),
+    ],
 )
 def test_geodesic_matrix_chunk(method, chunk, problem):
     with pytest.raises(ValueError, match=f"geodesic_matrix: chunk {problem}"):
@@ -231,7 +265,13 @@ def test_geodesic_matrix_chunk(method, chunk, problem):
 
 
 @pytest.mark.parametrize(
-    "dtype, problem", [(jnp.float16, "got float16"), (jnp.bfloat16, "got bfloat16"), (np.int32, "got int32"), ("junk", "got 'junk'")]
+    "dtype, problem",
+    [
+        (jnp.float16, "got float16"),
+        (jnp.bfloat16, "got bfloat16"),
+        (np.int32, "got int32"),
+        ("junk", "got 'junk'"),
+    ],
 )
 def test_geodesic_matrix_dtype(dtype, problem):
     with pytest.raises(ValueError, match=f"dtype must be float32 or float64, {problem}"):
@@ -244,7 +284,9 @@ def test_geodesic_matrix_float64_without_x64_warns_once(monkeypatch):
     with pytest.warns(UserWarning, match="jax_enable_x64"):
         d = gj.geodesic_matrix(_grid(2, 2), method="marching", dtype=np.float64)
     assert d.dtype == jnp.float32
-    gj.geodesic_matrix(_grid(2, 2), method="marching", dtype=np.float64)  # no second warning (warnings are errors)
+    gj.geodesic_matrix(
+        _grid(2, 2), method="marching", dtype=np.float64
+    )  # no second warning (warnings are errors)
 
 
 # --------------------------------------------------------------------------- sampling
@@ -269,29 +311,74 @@ def _fps_masked(n, mask, start=0):
 
 
 FPS_BAD = {
-    "n float": (lambda: gj.farthest_point_sampling(D12, 2.0), r"farthest_point_sampling: n must be an integer, got 2.0"),
+    "n float": (
+        lambda: gj.farthest_point_sampling(D12, 2.0),
+        r"farthest_point_sampling: n must be an integer, got 2.0",
+    ),
     "n bool": (lambda: gj.farthest_point_sampling(D12, True), "n must be an integer"),
     "n zero": (lambda: gj.farthest_point_sampling(D12, 0), "n must be >= 1, got 0"),
-    "n past V": (lambda: gj.farthest_point_sampling(D12, 13), r"n must be in \[1, 12\] \(the number of vertices\), got 13"),
-    "n traced": (lambda: jax.jit(lambda n: gj.farthest_point_sampling(D12, n))(3), "n must be a concrete integer"),
-    "start -1": (lambda: gj.farthest_point_sampling(D12, 3, start=-1), r"start must be a vertex index in \[0, 11\], got -1"),
-    "start V": (lambda: gj.farthest_point_sampling(D12, 3, start=12), r"start must be a vertex index in \[0, 11\], got 12"),
-    "start float": (lambda: gj.farthest_point_sampling(D12, 3, start=1.0), "start must be an integer vertex index, got 1.0"),
-    "start vector": (lambda: gj.farthest_point_sampling(D12, 3, start=np.array([1, 2])), "start must be an integer vertex index"),
-    "D 1-D": (lambda: gj.farthest_point_sampling(D12[0], 3), r"D must be a square \(V, V\) distance matrix .*got shape \(12,\)"),
-    "D not square": (lambda: gj.farthest_point_sampling(D12[:5], 3), r"D must be a square .*got shape \(5, 12\)"),
-    "D bool": (lambda: gj.farthest_point_sampling(D12 > 0.5, 3), "D must hold real distances, got dtype bool"),
+    "n past V": (
+        lambda: gj.farthest_point_sampling(D12, 13),
+        r"n must be in \[1, 12\] \(the number of vertices\), got 13",
+    ),
+    "n traced": (
+        lambda: jax.jit(lambda n: gj.farthest_point_sampling(D12, n))(3),
+        "n must be a concrete integer",
+    ),
+    "start -1": (
+        lambda: gj.farthest_point_sampling(D12, 3, start=-1),
+        r"start must be a vertex index in \[0, 11\], got -1",
+    ),
+    "start V": (
+        lambda: gj.farthest_point_sampling(D12, 3, start=12),
+        r"start must be a vertex index in \[0, 11\], got 12",
+    ),
+    "start float": (
+        lambda: gj.farthest_point_sampling(D12, 3, start=1.0),
+        "start must be an integer vertex index, got 1.0",
+    ),
+    "start vector": (
+        lambda: gj.farthest_point_sampling(D12, 3, start=np.array([1, 2])),
+        "start must be an integer vertex index",
+    ),
+    "D 1-D": (
+        lambda: gj.farthest_point_sampling(D12[0], 3),
+        r"D must be a square \(V, V\) distance matrix .*got shape \(12,\)",
+    ),
+    "D not square": (
+        lambda: gj.farthest_point_sampling(D12[:5], 3),
+        r"D must be a square .*got shape \(5, 12\)",
+    ),
+    "D bool": (
+        lambda: gj.farthest_point_sampling(D12 > 0.5, 3),
+        "D must hold real distances, got dtype bool",
+    ),
     "D negative": (lambda: gj.farthest_point_sampling(-D12, 3), "D contains negative distances"),
-    "D diagonal": (lambda: gj.farthest_point_sampling(D12 + 1, 3), r"D's diagonal must be 0 .*D\[0, 0\] = 1"),
+    "D diagonal": (
+        lambda: gj.farthest_point_sampling(D12 + 1, 3),
+        r"D's diagonal must be 0 .*D\[0, 0\] = 1",
+    ),
     "D all zero": (
         lambda: gj.farthest_point_sampling(np.zeros((12, 12), np.float32), 2),
         "distance 0 from one of only 1 vertex, so there are no n=2 distinct samples",
     ),
     "mask none": (lambda: _fps_masked(3, np.zeros(12, bool)), "mask selects no vertex"),
-    "mask shape": (lambda: _fps_masked(3, np.ones(11, bool)), r"mask must be a \(12,\) bool array .*got shape \(11,\)"),
-    "mask ints": (lambda: _fps_masked(3, np.ones(12, int)), r"mask must be a \(12,\) bool array .*of int64"),
-    "start masked": (lambda: _fps_masked(3, np.arange(12) > 0), "start must be a vertex that mask selects; vertex 0 is masked out"),
-    "n past mask": (lambda: _fps_masked(4, np.arange(12) < 3), "n must be at most 3, the number of vertices mask selects, got 4"),
+    "mask shape": (
+        lambda: _fps_masked(3, np.ones(11, bool)),
+        r"mask must be a \(12,\) bool array .*got shape \(11,\)",
+    ),
+    "mask ints": (
+        lambda: _fps_masked(3, np.ones(12, int)),
+        r"mask must be a \(12,\) bool array .*of int64",
+    ),
+    "start masked": (
+        lambda: _fps_masked(3, np.arange(12) > 0),
+        "start must be a vertex that mask selects; vertex 0 is masked out",
+    ),
+    "n past mask": (
+        lambda: _fps_masked(4, np.arange(12) < 3),
+        "n must be at most 3, the number of vertices mask selects, got 4",
+    ),
 }
 
 
@@ -315,18 +402,25 @@ def test_farthest_point_sampling_refuses_bad_distances(seed):
 def test_farthest_point_sampling_needs_n_distinct_vertices(seed):
     rng = np.random.default_rng(seed)
     distinct = int(rng.integers(2, 6))
-    points = rng.random((distinct, 2))[rng.permutation(np.arange(12) % distinct)]  # each point repeated
+    points = rng.random((distinct, 2))[
+        rng.permutation(np.arange(12) % distinct)
+    ]  # each point repeated
     D = _distances(points)
     samples = np.asarray(gj.farthest_point_sampling(D, distinct, start=int(rng.integers(12))))
     assert len(np.unique(points[samples], axis=0)) == distinct
-    with pytest.raises(ValueError, match=f"distance 0 from one of only {distinct} vertices, so there are no n={distinct + 1} distinct"):
+    with pytest.raises(
+        ValueError,
+        match=f"distance 0 from one of only {distinct} vertices, so there are no n={distinct + 1} distinct",
+    ):
         gj.farthest_point_sampling(D, distinct + 1)
 
 
 def test_farthest_point_sampling_accepts_integer_arrays():
     expected = np.asarray(gj.farthest_point_sampling(D12, 5, start=3))
     for n in (np.int64(5), jnp.array(5), np.array(5)):
-        np.testing.assert_array_equal(gj.farthest_point_sampling(jnp.asarray(D12), n, start=jnp.array(3)), expected)
+        np.testing.assert_array_equal(
+            gj.farthest_point_sampling(jnp.asarray(D12), n, start=jnp.array(3)), expected
+        )
 
 
 def test_farthest_point_sampling_under_jit_and_vmap():
@@ -334,14 +428,20 @@ def test_farthest_point_sampling_under_jit_and_vmap():
     expected = np.asarray(gj.farthest_point_sampling(D, 5))
     np.testing.assert_array_equal(jax.jit(lambda D: gj.farthest_point_sampling(D, 5))(D), expected)
     other = _distances(np.random.default_rng(1).random((12, 2)))
-    stacked = jax.vmap(lambda D: gj.farthest_point_sampling(D, 5))(jnp.stack([D, jnp.asarray(other)]))
+    stacked = jax.vmap(lambda D: gj.farthest_point_sampling(D, 5))(
+        jnp.stack([D, jnp.asarray(other)])
+    )
     np.testing.assert_array_equal(stacked, [expected, gj.farthest_point_sampling(other, 5)])
     starts = jax.vmap(lambda s: gj.farthest_point_sampling(D, 4, start=s))(jnp.arange(3))
-    np.testing.assert_array_equal(starts, [gj.farthest_point_sampling(D, 4, start=s) for s in range(3)])
+    np.testing.assert_array_equal(
+        starts, [gj.farthest_point_sampling(D, 4, start=s) for s in range(3)]
+    )
     mask = np.arange(12) < 8
     masked = jax.jit(lambda m: gj.farthest_point_sampling(D, 4, mask=m))(mask)
     np.testing.assert_array_equal(masked, gj.farthest_point_sampling(D12[:8, :8], 4))
-    with pytest.raises(ValueError, match=r"mask must be a \(12,\) bool array"):  # shapes are still checked
+    with pytest.raises(
+        ValueError, match=r"mask must be a \(12,\) bool array"
+    ):  # shapes are still checked
         jax.jit(lambda m: gj.farthest_point_sampling(D, 4, mask=m))(mask[:5])
 
 
@@ -352,10 +452,26 @@ def test_farthest_point_sampling_reaches_separate_pieces():
 
 
 VORONOI_BAD = {
-    "sample past V": (np.array([0, 12]), AREAS12, r"samples must be vertex indices in \[0, 11\], got 12"),
-    "sample negative": (np.array([-1, 3]), AREAS12, r"samples must be vertex indices in \[0, 11\], got -1"),
-    "samples float": (np.array([0.0, 1.0]), AREAS12, "samples must be a non-empty 1-D array of vertex indices"),
-    "samples 2-D": (np.array([[0, 1]]), AREAS12, "samples must be a non-empty 1-D array of vertex indices"),
+    "sample past V": (
+        np.array([0, 12]),
+        AREAS12,
+        r"samples must be vertex indices in \[0, 11\], got 12",
+    ),
+    "sample negative": (
+        np.array([-1, 3]),
+        AREAS12,
+        r"samples must be vertex indices in \[0, 11\], got -1",
+    ),
+    "samples float": (
+        np.array([0.0, 1.0]),
+        AREAS12,
+        "samples must be a non-empty 1-D array of vertex indices",
+    ),
+    "samples 2-D": (
+        np.array([[0, 1]]),
+        AREAS12,
+        "samples must be a non-empty 1-D array of vertex indices",
+    ),
     "samples empty": (np.zeros(0, int), AREAS12, "samples must be a non-empty 1-D array"),
 }
 
@@ -396,6 +512,8 @@ def test_voronoi_areas_still_sum_to_the_area_and_jit():
     samples = gj.farthest_point_sampling(D12, 4)
     mu = np.asarray(gj.voronoi_areas(D12, samples, AREAS12))
     assert mu.sum() == pytest.approx(AREAS12.sum()) and np.all(mu > 0)
-    np.testing.assert_allclose(jax.jit(gj.voronoi_areas)(jnp.asarray(D12), samples, jnp.asarray(AREAS12)), mu)
+    np.testing.assert_allclose(
+        jax.jit(gj.voronoi_areas)(jnp.asarray(D12), samples, jnp.asarray(AREAS12)), mu
+    )
     cells = np.asarray(gj.voronoi_cells(D12, samples))
     np.testing.assert_array_equal(cells, np.argmin(D12[np.asarray(samples)], axis=0))

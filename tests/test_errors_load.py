@@ -41,7 +41,9 @@ def test_true_or_one_is_the_shape_even_when_it_touches_the_border(encoding):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         np.testing.assert_array_equal(binarize(image), mask)
-        np.testing.assert_array_equal(binarize(image, foreground="dark"), ~mask)  # explicit choice honoured
+        np.testing.assert_array_equal(
+            binarize(image, foreground="dark"), ~mask
+        )  # explicit choice honoured
         np.testing.assert_array_equal(binarize(image, foreground="light"), mask)
 
 
@@ -72,8 +74,12 @@ def test_library_datasets_binarize_silently(name):
 
 
 def test_grey_image_whose_shape_covers_most_of_it_warns():
-    grey = np.where(_big_block(), 255, 0).astype(np.uint8)  # white shape on black, touching the border
-    with pytest.warns(UserWarning, match=r"light pixels were taken as the shape.*cover 86%.*foreground='dark'") as rec:
+    grey = np.where(_big_block(), 255, 0).astype(
+        np.uint8
+    )  # white shape on black, touching the border
+    with pytest.warns(
+        UserWarning, match=r"light pixels were taken as the shape.*cover 86%.*foreground='dark'"
+    ) as rec:
         out = binarize(grey)
     assert rec[0].filename == __file__
     np.testing.assert_array_equal(out, _big_block())
@@ -81,7 +87,10 @@ def test_grey_image_whose_shape_covers_most_of_it_warns():
         warnings.simplefilter("error")
         np.testing.assert_array_equal(binarize(grey, foreground="light"), _big_block())
         np.testing.assert_array_equal(binarize(grey, foreground="dark"), ~_big_block())
-        for image in (np.where(_disk(), 255, 0), np.where(_disk(), 0, 255)):  # MPEG-7 style and black on white
+        for image in (
+            np.where(_disk(), 255, 0),
+            np.where(_disk(), 0, 255),
+        ):  # MPEG-7 style and black on white
             np.testing.assert_array_equal(binarize(image.astype(np.uint8)), _disk())
 
 
@@ -99,7 +108,9 @@ def _alpha_drawn(colour_shape, colour_background, channels=4):
 @pytest.mark.parametrize("channels", [2, 4])
 @pytest.mark.parametrize("background_colour", [0, 255])
 @pytest.mark.parametrize("shape_colour", [255, 200, 0])
-def test_uniform_colour_on_transparent_background_uses_alpha(shape_colour, background_colour, channels):
+def test_uniform_colour_on_transparent_background_uses_alpha(
+    shape_colour, background_colour, channels
+):
     image, disk = _alpha_drawn(shape_colour, background_colour, channels)
     np.testing.assert_array_equal(binarize(image), disk)
 
@@ -134,21 +145,54 @@ def test_opaque_colour_still_composites():
 # -- 3. messages about the source -------------------------------------------------------
 
 BAD_SOURCES = {
-    "object array with a string": (np.array([[1, "a"]], dtype=object), r"source array must hold numbers .*holding 'a'"),
-    "object array with None": (np.array([[None] * 5] * 5, dtype=object), r"must hold numbers .*holding None"),
-    "string array": (np.array([["a", "b"], ["c", "d"], ["e", "f"]]), r"must hold numbers .*dtype <U1"),
+    "object array with a string": (
+        np.array([[1, "a"]], dtype=object),
+        r"source array must hold numbers .*holding 'a'",
+    ),
+    "object array with None": (
+        np.array([[None] * 5] * 5, dtype=object),
+        r"must hold numbers .*holding None",
+    ),
+    "string array": (
+        np.array([["a", "b"], ["c", "d"], ["e", "f"]]),
+        r"must hold numbers .*dtype <U1",
+    ),
     "complex array": (np.zeros((10, 10), complex), r"must hold numbers .*complex128"),
-    "(n, 3) vertices": (np.random.default_rng(0).random((6, 3)) * 10, r"polygons are \(n, 2\) arrays of xy vertices"),
-    "(2, n) vertices": (np.random.default_rng(0).random((2, 6)) * 10, r"\(2, 6\).*polygons are \(n, 2\).*source\.T"),
+    "(n, 3) vertices": (
+        np.random.default_rng(0).random((6, 3)) * 10,
+        r"polygons are \(n, 2\) arrays of xy vertices",
+    ),
+    "(2, n) vertices": (
+        np.random.default_rng(0).random((2, 6)) * 10,
+        r"\(2, 6\).*polygons are \(n, 2\).*source\.T",
+    ),
     "(3, n) ints": (np.arange(30).reshape(3, 10), r"neither a polygon nor an image"),
-    "ring of wrong shape": ([SQUARE, np.zeros((4, 3))], r"polygon ring 1 must be an \(n, 2\) array of xy vertices, got shape \(4, 3\)"),
+    "ring of wrong shape": (
+        [SQUARE, np.zeros((4, 3))],
+        r"polygon ring 1 must be an \(n, 2\) array of xy vertices, got shape \(4, 3\)",
+    ),
     "ragged ring": ([SQUARE, [[1, 1], [2]]], r"polygon ring 1 must be an \(n, 2\) array"),
-    "ring of strings": ([SQUARE, [["a", "b"]] * 3], r"polygon ring 1 must hold real xy coordinates"),
-    "two vertices": (np.array([[0.0, 0], [1, 1]]), r"polygon ring 0 has 2 distinct points; at least 3"),
+    "ring of strings": (
+        [SQUARE, [["a", "b"]] * 3],
+        r"polygon ring 1 must hold real xy coordinates",
+    ),
+    "two vertices": (
+        np.array([[0.0, 0], [1, 1]]),
+        r"polygon ring 0 has 2 distinct points; at least 3",
+    ),
     "one point repeated": (np.ones((5, 2)), r"polygon ring 0 has 1 distinct point; at least 3"),
-    "touching itself": (np.array([[0, 2], [1, 0], [0, 1], [0, 0], [1e-131, 1]]), r"polygon ring 0 is self-intersecting"),
-    "NaN vertex": (np.array([[0.0, 0], [10, np.nan], [0, 10]]), r"polygon ring 0 has NaN or infinite coordinates"),
-    "NaN in a hole": ([SQUARE * 3, np.array([[1.0, 1], [2, np.nan], [2, 2]])], r"polygon ring 1 has NaN"),
+    "touching itself": (
+        np.array([[0, 2], [1, 0], [0, 1], [0, 0], [1e-131, 1]]),
+        r"polygon ring 0 is self-intersecting",
+    ),
+    "NaN vertex": (
+        np.array([[0.0, 0], [10, np.nan], [0, 10]]),
+        r"polygon ring 0 has NaN or infinite coordinates",
+    ),
+    "NaN in a hole": (
+        [SQUARE * 3, np.array([[1.0, 1], [2, np.nan], [2, 2]])],
+        r"polygon ring 1 has NaN",
+    ),
     "empty list": ([], r"source is an empty list"),
     "None": (None, r"source must be an image path.*got NoneType"),
     "a number": (5, r"source must be an image path.*got int"),
@@ -177,24 +221,66 @@ def test_polygons_as_lists_of_rings():
 # -- 4. option values, checked before any work -----------------------------------------
 
 BAD_OPTIONS = {
-    "simplify_tolerance negative": (dict(simplify_tolerance=-1.0), r"load_shape: simplify_tolerance must be a finite number >= 0 \(pixels\), got -1.0"),
-    "simplify_tolerance nan": (dict(simplify_tolerance=math.nan), r"simplify_tolerance must be a finite number >= 0 .*got nan"),
-    "simplify_tolerance inf": (dict(simplify_tolerance=math.inf), r"simplify_tolerance must be a finite number >= 0 .*got inf"),
-    "simplify_tolerance string": (dict(simplify_tolerance="1"), r"simplify_tolerance must be a finite number >= 0 .*got '1'"),
-    "min_hole_area negative": (dict(min_hole_area=-5), r"load_shape: min_hole_area must be a finite number >= 0"),
-    "min_hole_area nan": (dict(min_hole_area=math.nan), r"min_hole_area must be a finite number >= 0 .*got nan"),
-    "n_vertices float": (dict(n_vertices=100.0), r"load_shape: n_vertices must be an integer, got 100.0"),
-    "n_vertices bool": (dict(n_vertices=True), r"load_shape: n_vertices must be an integer, got True"),
+    "simplify_tolerance negative": (
+        dict(simplify_tolerance=-1.0),
+        r"load_shape: simplify_tolerance must be a finite number >= 0 \(pixels\), got -1.0",
+    ),
+    "simplify_tolerance nan": (
+        dict(simplify_tolerance=math.nan),
+        r"simplify_tolerance must be a finite number >= 0 .*got nan",
+    ),
+    "simplify_tolerance inf": (
+        dict(simplify_tolerance=math.inf),
+        r"simplify_tolerance must be a finite number >= 0 .*got inf",
+    ),
+    "simplify_tolerance string": (
+        dict(simplify_tolerance="1"),
+        r"simplify_tolerance must be a finite number >= 0 .*got '1'",
+    ),
+    "min_hole_area negative": (
+        dict(min_hole_area=-5),
+        r"load_shape: min_hole_area must be a finite number >= 0",
+    ),
+    "min_hole_area nan": (
+        dict(min_hole_area=math.nan),
+        r"min_hole_area must be a finite number >= 0 .*got nan",
+    ),
+    "n_vertices float": (
+        dict(n_vertices=100.0),
+        r"load_shape: n_vertices must be an integer, got 100.0",
+    ),
+    "n_vertices bool": (
+        dict(n_vertices=True),
+        r"load_shape: n_vertices must be an integer, got True",
+    ),
     "n_vertices 0": (dict(n_vertices=0), r"load_shape: n_vertices must be >= 30, got 0"),
-    "n_vertices negative": (dict(n_vertices=-100), r"load_shape: n_vertices must be >= 30, got -100"),
+    "n_vertices negative": (
+        dict(n_vertices=-100),
+        r"load_shape: n_vertices must be >= 30, got -100",
+    ),
     "n_vertices 3": (dict(n_vertices=3), r"load_shape: n_vertices must be >= 30, got 3"),
-    "n_vertices huge": (dict(n_vertices=300_000), r"load_shape: n_vertices must be at most 50,000 .*got 300,000"),
-    "threshold string": (dict(threshold="128"), r"load_shape: threshold must be a number, got '128'"),
+    "n_vertices huge": (
+        dict(n_vertices=300_000),
+        r"load_shape: n_vertices must be at most 50,000 .*got 300,000",
+    ),
+    "threshold string": (
+        dict(threshold="128"),
+        r"load_shape: threshold must be a number, got '128'",
+    ),
     "threshold nan": (dict(threshold=math.nan), r"load_shape: threshold must be finite"),
-    "foreground": (dict(foreground="white"), r"load_shape: foreground must be 'auto', 'dark' or 'light', got 'white'"),
+    "foreground": (
+        dict(foreground="white"),
+        r"load_shape: foreground must be 'auto', 'dark' or 'light', got 'white'",
+    ),
     "foreground not a string": (dict(foreground=1), r"load_shape: foreground must be"),
-    "on_multiple": (dict(on_multiple="largest"), r"load_shape: on_multiple must be 'warn', 'error' or 'ignore', got 'largest'"),
-    "geodesic_method": (dict(geodesic_method="dijkstra"), r"load_shape: geodesic_method must be one of 'exact', 'marching', got 'dijkstra'"),
+    "on_multiple": (
+        dict(on_multiple="largest"),
+        r"load_shape: on_multiple must be 'warn', 'error' or 'ignore', got 'largest'",
+    ),
+    "geodesic_method": (
+        dict(geodesic_method="dijkstra"),
+        r"load_shape: geodesic_method must be one of 'exact', 'marching', got 'dijkstra'",
+    ),
     "dtype float16": (dict(dtype=np.float16), r"dtype must be float32 or float64, got float16"),
     "dtype int": (dict(dtype=np.int32), r"dtype must be float32 or float64, got int32"),
     "dtype junk": (dict(dtype="junk"), r"dtype must be float32 or float64, got 'junk'"),
@@ -205,8 +291,14 @@ BAD_OPTIONS = {
 @pytest.mark.parametrize("case", sorted(BAD_OPTIONS))
 def test_bad_options_refused_before_reading(case, monkeypatch):
     options, message = BAD_OPTIONS[case]
-    monkeypatch.setattr(shape, "read_image", lambda path: pytest.fail("read before the options were checked"))
-    monkeypatch.setattr(shape, "triangulate_polygon", lambda *a: pytest.fail("meshed before the options were checked"))
+    monkeypatch.setattr(
+        shape, "read_image", lambda path: pytest.fail("read before the options were checked")
+    )
+    monkeypatch.setattr(
+        shape,
+        "triangulate_polygon",
+        lambda *a: pytest.fail("meshed before the options were checked"),
+    )
     with pytest.raises(ValueError, match=message):
         gj.load_shape("/nonexistent/shape.png", **options)
     with pytest.raises(ValueError, match=message):
@@ -214,7 +306,9 @@ def test_bad_options_refused_before_reading(case, monkeypatch):
 
 
 def test_shape_from_mesh_checks_dtype_first(monkeypatch):
-    monkeypatch.setattr(shape, "geodesic_matrix", lambda *a, **k: pytest.fail("computed before dtype was checked"))
+    monkeypatch.setattr(
+        shape, "geodesic_matrix", lambda *a, **k: pytest.fail("computed before dtype was checked")
+    )
     for dtype in (np.float16, np.int64, "junk"):
         with pytest.raises(ValueError, match="dtype must be float32 or float64"):
             gj.shape_from_mesh(np.zeros((3, 2)), np.array([[0, 1, 2]]), dtype=dtype)
@@ -273,7 +367,17 @@ def test_warnings_before_an_error_are_kept():
 _PNG = io.BytesIO()
 Image.fromarray(np.where(_disk(), 0, 255).astype(np.uint8)).save(_PNG, format="PNG")
 _PNG = _PNG.getvalue()
-_MAGIC = [b"", b"\x89PNG\r\n\x1a\n", b"GIF89a", b"BM", b"P5\n", b"P6\n4 4\n255\n", b"II*\x00", b"MM\x00*", b"\xff\xd8\xff"]
+_MAGIC = [
+    b"",
+    b"\x89PNG\r\n\x1a\n",
+    b"GIF89a",
+    b"BM",
+    b"P5\n",
+    b"P6\n4 4\n255\n",
+    b"II*\x00",
+    b"MM\x00*",
+    b"\xff\xd8\xff",
+]
 
 
 def _load_quietly(source, **options):
@@ -290,7 +394,9 @@ def _load_quietly(source, **options):
         PILImage.MAX_IMAGE_PIXELS = limit
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     magic=st.sampled_from(_MAGIC),
     body=st.binary(max_size=300),
@@ -303,7 +409,9 @@ def test_random_bytes_files_raise_value_error(tmp_path, magic, body, suffix):
         _load_quietly(path, n_vertices=100)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(length=st.integers(0, len(_PNG) - 1))
 def test_truncated_png_raises_value_error_or_reads_whole(tmp_path, length):
     path = tmp_path / "truncated.png"
@@ -334,7 +442,7 @@ def test_random_polygons_give_a_shape_or_value_error(points):
 _junk = st.one_of(
     st.none(),
     st.booleans(),
-    st.integers(-10**6, 10**6),
+    st.integers(-(10**6), 10**6),
     st.floats(allow_nan=True, allow_infinity=True),
     st.text(max_size=4),
     st.sampled_from(["auto", "dark", "light", "warn", "error", "ignore", "exact"]),

@@ -16,7 +16,10 @@ def clustered(seed: int, classes: int = 4, per_class: int = 5, spread: float = 1
     """Distances of random points in the plane, one blob per class (spread: blob size / gap)."""
     rng = np.random.default_rng(seed)
     labels = np.repeat(np.arange(classes), per_class)
-    x = rng.normal(size=(labels.size, 2)) * spread + np.c_[labels * 4.0, rng.normal(size=labels.size)]
+    x = (
+        rng.normal(size=(labels.size, 2)) * spread
+        + np.c_[labels * 4.0, rng.normal(size=labels.size)]
+    )
     return np.linalg.norm(x[:, None] - x[None], axis=-1), labels
 
 
@@ -46,7 +49,9 @@ def test_scores_match_their_definitions(seed):
     assert scores["top_k"] == [int(c) for c in ranks[:6]]
     assert scores["mean_average_precision"] == pytest.approx(ap)
     np.testing.assert_allclose(scores["precision_recall"]["precision"], pr)
-    assert np.all(np.diff(scores["precision_recall"]["precision"]) <= 1e-12)  # interpolated: non-increasing
+    assert np.all(
+        np.diff(scores["precision_recall"]["precision"]) <= 1e-12
+    )  # interpolated: non-increasing
     assert scores["n"] == len(labels) and scores["classes"] == len(set(labels))
     classes, confusion = nearest_neighbor_confusion(D, labels)
     assert confusion.sum() == len(labels) and np.trace(confusion) == round(nn * len(labels))
@@ -66,8 +71,24 @@ def test_separated_classes_score_one_and_permutations_change_nothing():
 
 
 def test_labels_from_file_names():
-    names = ["apple-1.gif", "apple-12.gif", "obj10_1.pgm.png.png", "trainimage1_11.png", "centaur2.png", "bird01.bmp", "dir/a_b-c_3.png"]
-    assert labels_from_names(names) == ["apple", "apple", "obj10", "trainimage1", "centaur", "bird", "a_b-c"]
+    names = [
+        "apple-1.gif",
+        "apple-12.gif",
+        "obj10_1.pgm.png.png",
+        "trainimage1_11.png",
+        "centaur2.png",
+        "bird01.bmp",
+        "dir/a_b-c_3.png",
+    ]
+    assert labels_from_names(names) == [
+        "apple",
+        "apple",
+        "obj10",
+        "trainimage1",
+        "centaur",
+        "bird",
+        "a_b-c",
+    ]
     assert labels_from_names(["a_b-c_3.png"], separator="-") == ["a_b"]
     with pytest.raises(ValueError, match="cannot read a class label from '12.png'"):
         labels_from_names(["12.png"])
@@ -128,7 +149,11 @@ def test_evaluate_command(tmp_path, capsys):
 def test_evaluate_command_errors(tmp_path, capsys, case, message):
     D, labels = clustered(2, classes=3, per_class=4)
     names = [f"c{c}-{i}.png" for i, c in enumerate(labels)]
-    path = _write_matrix(tmp_path, np.where(np.eye(12, dtype=bool), D, np.nan) if case == "nan" else D, names[:-1] if case == "wrong size" else names)
+    path = _write_matrix(
+        tmp_path,
+        np.where(np.eye(12, dtype=bool), D, np.nan) if case == "nan" else D,
+        names[:-1] if case == "wrong size" else names,
+    )
     args = ["evaluate", path]
     if case == "no names":
         (tmp_path / "D.names.txt").unlink()
@@ -147,12 +172,22 @@ def test_matrix_then_evaluate_on_a_folder_named_by_class(tmp_path, capsys):
     folder = tmp_path / "shapes"
     folder.mkdir()
     for k, art in enumerate(arts):
-        Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(folder / f"{art.class_name}_{k}.png")
+        Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(
+            folder / f"{art.class_name}_{k}.png"
+        )
     out = tmp_path / "D.npy"
-    assert main(["matrix", str(folder), "--out", str(out), "--n-vertices", "400", "--n-samples", "30"]) == 0
+    assert (
+        main(["matrix", str(folder), "--out", str(out), "--n-vertices", "400", "--n-samples", "30"])
+        == 0
+    )
     capsys.readouterr()
     assert main(["evaluate", str(out), "--json"]) == 0
     scores = json.loads(capsys.readouterr().out)
     assert scores["n"] == 9 and scores["classes"] == 3
     assert scores["nn"] == 1.0, scores
-    assert gj.metrics.bullseye(np.load(out), labels_from_names((tmp_path / "D.names.txt").read_text().split())) == scores["bulls_eye"]
+    assert (
+        gj.metrics.bullseye(
+            np.load(out), labels_from_names((tmp_path / "D.names.txt").read_text().split())
+        )
+        == scores["bulls_eye"]
+    )

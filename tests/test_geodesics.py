@@ -25,7 +25,9 @@ def _rel_err(d, ref, diameter):
     return np.abs(d - ref)[far] / ref[far]
 
 
-@pytest.mark.parametrize("poly", [regular_polygon(12, 50.0), np.array([[0.0, 0], [80, 0], [80, 30], [0, 30]])])
+@pytest.mark.parametrize(
+    "poly", [regular_polygon(12, 50.0), np.array([[0.0, 0], [80, 0], [80, 30], [0, 30]])]
+)
 def test_convex_shapes_geodesics_are_euclidean(poly):
     v, f = _mesh(poly, 300)
     ref = _euclid(v)
@@ -65,7 +67,18 @@ def test_l_shape_bends_at_the_reflex_corner():
 def test_slit_square_goes_around_the_slit_tip():
     # square with a thin slit from the top edge down to the middle
     s, w = 60.0, 1.0
-    poly = np.array([[0, 0], [s, 0], [s, s], [s / 2 + w, s], [s / 2 + w, s / 2], [s / 2 - w, s / 2], [s / 2 - w, s], [0, s]])
+    poly = np.array(
+        [
+            [0, 0],
+            [s, 0],
+            [s, s],
+            [s / 2 + w, s],
+            [s / 2 + w, s / 2],
+            [s / 2 - w, s / 2],
+            [s / 2 - w, s],
+            [0, s],
+        ]
+    )
     v, f = _mesh(poly, 500)
     D = np.asarray(gj.geodesic_matrix((v, f)))
     a = np.argmin(np.linalg.norm(v - [s / 2 - 10, s - 5], axis=1))
@@ -111,14 +124,18 @@ def test_rigid_motion_invariance_of_the_matrix(human):
         d0 = np.asarray(gj.geodesic_matrix((v, f), method=method))
         d1 = np.asarray(gj.geodesic_matrix((moved, f), method=method))
         np.testing.assert_allclose(d1, d0, rtol=2e-4, atol=2e-3)
-        d2 = np.asarray(gj.geodesic_matrix((moved * [-1, 1], f[:, ::-1]), method=method))  # reflection
+        d2 = np.asarray(
+            gj.geodesic_matrix((moved * [-1, 1], f[:, ::-1]), method=method)
+        )  # reflection
         np.testing.assert_allclose(d2, d0, rtol=2e-4, atol=2e-3)
 
 
 def test_invariance_to_moving_the_input_polygon():
     """Re-meshing a rotated, translated polygon keeps the inner distances between its corners."""
     s = 30.0
-    poly = np.array([[0, 0], [3 * s, 0], [3 * s, s], [s, s], [s, 2 * s], [2 * s, 3 * s], [0, 3 * s]])
+    poly = np.array(
+        [[0, 0], [3 * s, 0], [3 * s, s], [s, s], [s, 2 * s], [2 * s, 3 * s], [0, 3 * s]]
+    )
     t = np.radians(71.0)
     rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
     moved = poly @ rot.T + [-40.0, 500.0]
@@ -129,7 +146,9 @@ def test_invariance_to_moving_the_input_polygon():
         idx = [int(np.argmin(np.linalg.norm(v - c, axis=1))) for c in p]
         return np.asarray(shape.geodesics)[np.ix_(idx, idx)]
 
-    np.testing.assert_allclose(corner_distances(moved), corner_distances(poly), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(
+        corner_distances(moved), corner_distances(poly), rtol=1e-4, atol=1e-3
+    )
 
 
 def test_matrix_properties_and_marching_agreement(human):
@@ -236,7 +255,9 @@ def test_culled_exact_equals_brute_force(case, horse_mask):
     if case == "horse":
         from gmds_jax.preprocess import mask_to_polygon
 
-        rings, _ = mask_to_polygon(horse_mask, simplify_tolerance=0.75)  # ~200 corners, pixel-aligned
+        rings, _ = mask_to_polygon(
+            horse_mask, simplify_tolerance=0.75
+        )  # ~200 corners, pixel-aligned
         v, f = triangulate_polygon(rings, 300)
     else:
         v, f = _mesh(_wiggly_star(int(case[4]), holes=case.endswith("hole")), 300)
@@ -265,8 +286,14 @@ def _brute_force_kernel(mesh):
     e = np.concatenate([edges, np.repeat(edges[:1, :1], Ep - len(edges), axis=0).repeat(2, axis=1)])
     r = np.concatenate([reflex, np.zeros(Rp - len(reflex), dtype=np.int64)])
     d = geo.exact_geodesics(
-        jnp.asarray(x[src]), jnp.asarray(e), jnp.asarray(w_out[src]), jnp.asarray(w_in[src]),
-        jnp.asarray(r, jnp.int32), jnp.asarray(np.arange(Rp) < len(reflex)), block=block, cull=False,
+        jnp.asarray(x[src]),
+        jnp.asarray(e),
+        jnp.asarray(w_out[src]),
+        jnp.asarray(w_in[src]),
+        jnp.asarray(r, jnp.int32),
+        jnp.asarray(np.arange(Rp) < len(reflex)),
+        block=block,
+        cull=False,
     )
     return np.asarray(d)[:V, :V]
 
@@ -275,7 +302,9 @@ def test_segments_through_collinear_corners_go_around():
     """A notch whose two rims lie on one line (as on pixel contours): the segment between
     the rims runs exactly through two corners and across the notch, so it is outside; the
     path goes around the notch's floor."""
-    poly = np.array([[0, 0], [10, 0], [10, 10], [6, 10], [6, 4], [4, 4], [4, 10], [0, 10]], float) * 5
+    poly = (
+        np.array([[0, 0], [10, 0], [10, 10], [6, 10], [6, 4], [4, 4], [4, 10], [0, 10]], float) * 5
+    )
     v, f = _mesh(poly, 300)
     i = int(np.argmin(np.linalg.norm(v - [15, 50], axis=1)))
     j = int(np.argmin(np.linalg.norm(v - [35, 50], axis=1)))

@@ -12,7 +12,16 @@ from gmds_jax.distances import fingerprint, gmds_options
 from gmds_jax.losses import irls_weights, rho
 from gmds_jax.problems import pad_sampled
 from gmds_jax.solvers import gh
-from gmds_jax.solvers.embedding import MeshPoints, field, place_at_vertices, points_xy, simplex_qp, sweep, vertex_to_points, with_field
+from gmds_jax.solvers.embedding import (
+    MeshPoints,
+    field,
+    place_at_vertices,
+    points_xy,
+    simplex_qp,
+    sweep,
+    vertex_to_points,
+    with_field,
+)
 
 
 def _grid_min(H, h, n=120):
@@ -38,7 +47,9 @@ def test_simplex_qp_is_the_constrained_minimum(seed, rank):
     assert cost <= _grid_min(H, h) + 1e-9  # never worse than a fine grid of the triangle
 
 
-@pytest.mark.parametrize("loss,kw", [("lp", {"p": 3.0}), ("huber", {"eps": 0.7}), ("geman_mcclure", {"eps": 0.7})])
+@pytest.mark.parametrize(
+    "loss,kw", [("lp", {"p": 3.0}), ("huber", {"eps": 0.7}), ("geman_mcclure", {"eps": 0.7})]
+)
 def test_irls_weights_are_rho_prime_over_2r(loss, kw):
     r = jnp.linspace(-3.0, 3.0, 41) + 0.013
     grad = jax.vmap(jax.grad(lambda x: rho(x, loss, **kw)))(r)
@@ -58,7 +69,9 @@ def pair():
 def _point_to_point(X, p, q):
     """Interpolated distances (eq. 30) from the 3×3 blocks of D, independently of the fields."""
     D, faces = np.asarray(X.geodesics), np.asarray(X.faces)
-    blocks = D[faces[np.asarray(p.faces)][:, None, :, None], faces[np.asarray(q.faces)][None, :, None, :]]
+    blocks = D[
+        faces[np.asarray(p.faces)][:, None, :, None], faces[np.asarray(q.faces)][None, :, None, :]
+    ]
     return np.einsum("ia,ijab,jb->ij", np.asarray(p.bary), blocks, np.asarray(q.bary))
 
 
@@ -110,7 +123,9 @@ def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
     targets = jnp.concatenate([DA, jnp.zeros((n, 1)), jnp.ones((n, 1))], 1)
 
     def run(f, w_f):
-        weights = jnp.concatenate([jnp.asarray(w, DA.dtype), jnp.zeros((n, 1)), jnp.full((n, 1), w_f, DA.dtype)], 1)
+        weights = jnp.concatenate(
+            [jnp.asarray(w, DA.dtype), jnp.zeros((n, 1)), jnp.full((n, 1), w_f, DA.dtype)], 1
+        )
         columns = jnp.concatenate([B.to_samples[:, :1], field_values[:, None]], 1)
         return sweep(with_field(B, f), B, columns, targets, weights, 1).points
 
@@ -118,7 +133,9 @@ def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
 
     def total(f):
         # Each pair once (½ of the symmetric sum) plus the field term: what every block step lowers.
-        return 0.5 * _stress(B, f, DA, w) + w_field * float(jnp.sum((gh.interpolate(field_values, B, f) - 1.0) ** 2))
+        return 0.5 * _stress(B, f, DA, w) + w_field * float(
+            jnp.sum((gh.interpolate(field_values, B, f) - 1.0) ** 2)
+        )
 
     values, free = [total(f)], f
     for _ in range(5):
@@ -141,7 +158,9 @@ def _discrete_maps(A, B, n0, k, **kw):
     """``best_discrete_maps`` compiled whole (faster than op by op)."""
     from gmds_jax.solvers.init import best_discrete_maps
 
-    return jax.jit(best_discrete_maps, static_argnums=(2, 3, 4, 5), static_argnames=("n_maps", "method"))(A, B, n0, k, 1.0, 16, **kw)
+    return jax.jit(
+        best_discrete_maps, static_argnums=(2, 3, 4, 5), static_argnames=("n_maps", "method")
+    )(A, B, n0, k, 1.0, 16, **kw)
 
 
 def test_histograms_are_the_dense_tent_binning(pair):
@@ -176,8 +195,13 @@ def test_pooled_search_keeps_the_better_of_both_per_orientation(pair):
     _, _, (A, B) = pair
     wins = {"exhaustive": False, "greedy": False}
     for n0 in (5, 6):
-        dis = {m: np.asarray(_discrete_maps(A, B, n0, 4, method=m)[1]) for m in ("exhaustive", "greedy", "both")}
-        np.testing.assert_allclose(dis["both"], np.minimum(dis["exhaustive"], dis["greedy"]), atol=1e-6)
+        dis = {
+            m: np.asarray(_discrete_maps(A, B, n0, 4, method=m)[1])
+            for m in ("exhaustive", "greedy", "both")
+        }
+        np.testing.assert_allclose(
+            dis["both"], np.minimum(dis["exhaustive"], dis["greedy"]), atol=1e-6
+        )
         wins["exhaustive"] |= bool(np.any(dis["exhaustive"] < dis["greedy"] - 1e-3))
         wins["greedy"] |= bool(np.any(dis["greedy"] < dis["exhaustive"] - 1e-3))
     assert all(wins.values()), wins
@@ -196,7 +220,9 @@ def test_initialisation_options_are_validated():
     from gmds_jax.solvers.init import init_method
 
     assert gmds_options(init_points=10).init == "auto"
-    assert init_method("auto", 10, 5) == "greedy" and init_method("auto", 6, 5) == "both"  # 10^5 maps
+    assert (
+        init_method("auto", 10, 5) == "greedy" and init_method("auto", 6, 5) == "both"
+    )  # 10^5 maps
     with pytest.raises(ValueError, match="init must be one of"):
         gmds_options(init="random")
     with pytest.raises(ValueError, match="greedy"):
@@ -212,7 +238,10 @@ def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_level
     _, _, (A, B) = pair
     base = dict(rounds=2, coarse_rounds=2, reflections=False)
     solve = jax.jit(gh.solve_gh, static_argnames="opts")
-    d = [float(solve(A, B, opts=gj.GMDSOptions(hypothesis_levels=h, **base)).distance) for h in (1, None)]
+    d = [
+        float(solve(A, B, opts=gj.GMDSOptions(hypothesis_levels=h, **base)).distance)
+        for h in (1, None)
+    ]
     assert d[0] == pytest.approx(d[1], rel=1e-5), d
 
 
@@ -231,7 +260,9 @@ def test_padding_does_not_change_the_solution(pair):
     Ap = pad_sampled(A, A.vertices.shape[0] + 37, A.faces.shape[0] + 50, A.fan.shape[1] + 3)
     Bp = pad_sampled(B, B.vertices.shape[0] + 11, B.faces.shape[0] + 70, B.fan.shape[1] + 1)
     padded = solve(Ap, Bp, opts)
-    assert fingerprint(Ap) == fingerprint(A) and fingerprint(Bp) == fingerprint(B)  # same pair order
+    assert fingerprint(Ap) == fingerprint(A) and fingerprint(Bp) == fingerprint(
+        B
+    )  # same pair order
     assert float(padded.distance) == pytest.approx(float(base.distance), rel=1e-5)
     np.testing.assert_array_equal(np.asarray(padded.f.faces), np.asarray(base.f.faces))
     np.testing.assert_allclose(points_xy(Bp, padded.f), points_xy(B, base.f), atol=1e-4)
@@ -241,13 +272,19 @@ def test_padding_does_not_change_the_solution(pair):
 def test_vmap_over_pairs_equals_one_by_one(pair):
     _, _, (A, B) = pair
     opts = gj.GMDSOptions(rounds=2)
-    size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
+    size = [
+        max(A.vertices.shape[0], B.vertices.shape[0]),
+        max(A.faces.shape[0], B.faces.shape[0]),
+        max(A.fan.shape[1], B.fan.shape[1]),
+    ]
     Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
     stack_a = jax.tree.map(lambda a, b: jnp.stack([a, b]), Ap, Ap)
     stack_b = jax.tree.map(lambda a, b: jnp.stack([a, b]), Bp, Ap)
     batched = jax.jit(jax.vmap(lambda a, b: gh.solve_gh(a, b, opts).distance))(stack_a, stack_b)
     one = jax.jit(gh.solve_gh, static_argnames="opts")
-    assert float(batched[0]) == pytest.approx(float(one(A, B, opts).distance), rel=1e-4)  # float32 sums in another order
+    assert float(batched[0]) == pytest.approx(
+        float(one(A, B, opts).distance), rel=1e-4
+    )  # float32 sums in another order
     assert float(batched[1]) == pytest.approx(0.0, abs=1e-4)
 
 
@@ -268,23 +305,39 @@ def test_stacked_geodesics_read_in_place_equal_the_copies(pair):
     from gmds_jax.problems import select, stack
 
     _, _, (A, B) = pair
-    size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
+    size = [
+        max(A.vertices.shape[0], B.vertices.shape[0]),
+        max(A.faces.shape[0], B.faces.shape[0]),
+        max(A.fan.shape[1], B.fan.shape[1]),
+    ]
     Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
     stacked = stack([Ap, Bp])
     view = select(stacked, jnp.asarray(1))
     D = np.asarray(Bp.geodesics)
     rows, cols = jnp.asarray([3, 0, 7]), jnp.asarray([[1, 2], [5, 4]])
     np.testing.assert_array_equal(view.geodesics[rows], D[np.asarray(rows)])
-    np.testing.assert_array_equal(view.geodesics[rows[:, None], rows[None, :]], D[np.ix_(np.asarray(rows), np.asarray(rows))])
+    np.testing.assert_array_equal(
+        view.geodesics[rows[:, None], rows[None, :]], D[np.ix_(np.asarray(rows), np.asarray(rows))]
+    )
     np.testing.assert_array_equal(view.geodesics[:, cols], D[:, np.asarray(cols)])
     assert view.geodesics.shape == D.shape and view.geodesics.dtype == D.dtype
     opts = gj.GMDSOptions(rounds=2, coarse_rounds=2)
     one = jax.jit(gh.solve_gh, static_argnames="opts")
-    on_views = jax.jit(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance)
+    on_views = jax.jit(
+        lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance
+    )
     assert float(on_views(0, 1)) == float(one(A, B, opts).distance)
     ii, jj = jnp.asarray([0, 1]), jnp.asarray([1, 1])
-    batched = jax.jit(jax.vmap(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance))(ii, jj)
-    copies = jax.jit(jax.vmap(lambda i, j: gh.solve_gh(*(jax.tree.map(lambda x: x[k], stacked) for k in (i, j)), opts).distance))(ii, jj)
+    batched = jax.jit(
+        jax.vmap(lambda i, j: gh.solve_gh(select(stacked, i), select(stacked, j), opts).distance)
+    )(ii, jj)
+    copies = jax.jit(
+        jax.vmap(
+            lambda i, j: (
+                gh.solve_gh(*(jax.tree.map(lambda x: x[k], stacked) for k in (i, j)), opts).distance
+            )
+        )
+    )(ii, jj)
     np.testing.assert_allclose(np.asarray(batched), np.asarray(copies), rtol=1e-5, atol=1e-5)
     assert float(batched[1]) == pytest.approx(0.0, abs=1e-4)
 
@@ -326,8 +379,14 @@ def test_histograms_from_balls_are_the_tent_binning(pair, fraction):
     radius, bins = fraction * float(A.diameter), 16
     d = np.asarray(A.to_samples, np.float64).T / radius * (bins - 1)
     w = np.where(d <= bins - 1, np.asarray(A.areas, np.float64) / float(A.area), 0.0)
-    want = np.einsum("pv,pvb->pb", w, np.maximum(0.0, 1.0 - np.abs(d[:, :, None] - np.arange(bins))))
+    want = np.einsum(
+        "pv,pvb->pb", w, np.maximum(0.0, 1.0 - np.abs(d[:, :, None] - np.arange(bins)))
+    )
     V, F, W = A.vertices.shape[0], A.faces.shape[0], A.fan.shape[1]
     for X in (A, pad_sampled(A, V + 37, F + 5, W + 1)):
-        got = np.asarray(jax.jit(histograms_from_balls, static_argnums=2)(X, jnp.asarray(radius, X.ball_distances.dtype), bins))
+        got = np.asarray(
+            jax.jit(histograms_from_balls, static_argnums=2)(
+                X, jnp.asarray(radius, X.ball_distances.dtype), bins
+            )
+        )
         np.testing.assert_allclose(got, want, atol=4e-6)

@@ -40,7 +40,10 @@ def test_reductions_in_chunks_equal_plain_ones_without_the_windowed_rewrite():
         np.testing.assert_array_equal(max_last(x), jnp.max(x, -1))
         np.testing.assert_allclose(total(x), jnp.sum(x), rtol=1e-5, atol=1e-4)
         for f in (sum_last, max_last, total):
-            assert "reduce-window" not in jax.jit(f).lower(x).compile().as_text(), (f.__name__, length)
+            assert "reduce-window" not in jax.jit(f).lower(x).compile().as_text(), (
+                f.__name__,
+                length,
+            )
 
 
 def test_compiled_programs_in_memory_stay_bounded(monkeypatch):
@@ -74,7 +77,13 @@ def test_persistent_compilation_cache_is_configured_and_written(tmp_path, monkey
     )
 
     def run(**env):
-        out = subprocess.run([sys.executable, "-c", script], env={**os.environ, **env}, capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", script],
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         return out.stdout.strip().splitlines()[-1]
 
     folder = tmp_path / "xla"
@@ -83,7 +92,9 @@ def test_persistent_compilation_cache_is_configured_and_written(tmp_path, monkey
     assert any(folder.iterdir()), "no program was written to the cache"
     assert run(GMDS_JAX_COMPILATION_CACHE="off") == "None"
     mine = tmp_path / "mine"
-    assert run(GMDS_JAX_COMPILATION_CACHE=str(folder), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(mine)
+    assert run(GMDS_JAX_COMPILATION_CACHE=str(folder), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(
+        mine
+    )
 
 
 @pytest.mark.slow
@@ -115,7 +126,9 @@ def test_traced_programs_are_kept_between_processes_and_rebuilt_when_damaged(tmp
     env = {**os.environ, "GMDS_JAX_COMPILATION_CACHE": str(tmp_path / "xla")}
 
     def run():
-        out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True
+        )
         return out.stdout.split()
 
     assert run() == ["1", "102.0", "(5,)"]  # 0³ + … + 4³ + 2, traced once

@@ -25,7 +25,21 @@ def test_horse_mesh_size_and_area(horse_mask):
     assert float(shape.diameter) == pytest.approx(float(np.max(shape.geodesics)))
 
 
-@pytest.mark.parametrize("kind", ["bool", "01", "uint8", "uint16", "rgb", "rgba", "float", "antialiased", "three_level", "inverted"])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "bool",
+        "01",
+        "uint8",
+        "uint16",
+        "rgb",
+        "rgba",
+        "float",
+        "antialiased",
+        "three_level",
+        "inverted",
+    ],
+)
 def test_binarize_encodings_agree(kind):
     mask = _disk_mask()
     grey = np.where(mask, 0, 255).astype(np.uint8)  # black on white
@@ -100,7 +114,10 @@ BAD = {
     "self-intersecting": (np.array([[0.0, 0], [10, 10], [10, 0], [0, 10]]), "self-intersecting"),
     "nan": (np.array([[0.0, 0], [10, np.nan], [0, 10]]), "NaN"),
     "inf": (np.array([[0.0, 0], [10, np.inf], [0, 10]]), "NaN or infinite"),
-    "grey photo": (np.random.default_rng(0).integers(0, 256, (50, 50)).astype(np.uint8), "not a binary silhouette"),
+    "grey photo": (
+        np.random.default_rng(0).integers(0, 256, (50, 50)).astype(np.uint8),
+        "not a binary silhouette",
+    ),
     "3-d array": (np.zeros((4, 4, 4, 4)), "source must be"),
 }
 

@@ -25,7 +25,9 @@ def test_lp_distance_is_a_power_mean_of_the_distortions(prepared):
     r = gj.gromov_hausdorff(a, b, n_samples=20)  # L∞-optimal maps; lp_distance at p = 2
     means = [float(mean_distortion(a, b, *_maps(r), p)) for p in (1.0, 2.0, 4.0, 8.0, 256.0)]
     assert means[1] == pytest.approx(float(r.lp_distance), rel=1e-5)
-    assert np.all(np.diff(means) > 0) and means[-1] <= float(r.distance)  # power means grow with p ...
+    assert np.all(np.diff(means) > 0) and means[-1] <= float(
+        r.distance
+    )  # power means grow with p ...
     assert means[-1] == pytest.approx(float(r.distance), rel=0.05)  # ... towards the max
     r4 = gj.gromov_hausdorff(a, b, n_samples=20, loss="lp", p=4.0)
     assert 0 < float(r4.lp_distance) <= float(r4.distance)

@@ -21,7 +21,9 @@ def check_mesh(rings, vertices, faces, n_target):
     angles = triangle_angles(vertices, faces)
     assert angles.min() > 3.0
     p = vertices[faces]
-    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
+        p[:, 2, 0] - p[:, 0, 0]
+    )
     assert np.all(cross > 0)
     # area conserved: the triangles tile the polygon exactly
     assert cross.sum() / 2 == pytest.approx(polygon_area(rings), rel=1e-9)
@@ -91,4 +93,6 @@ def test_shape_is_a_pytree_usable_under_jit(human):
         edge = {faces[fi, k], faces[fi, (k + 1) % 3]}
         kk = [j for j in range(3) if {faces[g, j], faces[g, (j + 1) % 3]} == edge]
         assert len(kk) == 1 and nb[g, kk[0]] == fi
-    assert np.asarray(shape.boundary).sum() == np.count_nonzero(nb < 0)  # one loop: as many vertices as edges
+    assert np.asarray(shape.boundary).sum() == np.count_nonzero(
+        nb < 0
+    )  # one loop: as many vertices as edges

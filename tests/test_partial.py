@@ -53,7 +53,11 @@ def test_extra_part_is_cut_off(shapes, bar_result):
     assert np.asarray(r.membership_a).mean() >= 0.7
     # The partial correspondence (eq. 23-24): a's part maps into b's body, never up the bar.
     pa, fa, pb, gb = r.partial_correspondence()
-    assert len(pa) == int(r.part_a.sum()) >= 45 and fa.shape == pa.shape and len(pb) == int(r.part_b.sum())
+    assert (
+        len(pa) == int(r.part_a.sum()) >= 45
+        and fa.shape == pa.shape
+        and len(pb) == int(r.part_b.sum())
+    )
     bar_top = float(np.min(np.asarray(b.vertices)[:, 1]))  # y grows downwards
     assert np.all(fa[:, 1] >= bar_row - 0.1 * (bar_row - bar_top))  # none beyond the bar's foot
 
@@ -116,7 +120,9 @@ def test_delta_changes_the_crisp_parts_only(shapes, bar_result):
     a, b, _, _ = shapes
     r = dataclasses.replace(bar_result, delta=0.9)
     np.testing.assert_array_equal(np.asarray(r.part_b), np.asarray(bar_result.membership_b) >= 0.9)
-    np.testing.assert_array_equal(np.asarray(bar_result.part_b), np.asarray(bar_result.membership_b) >= 0.5)
+    np.testing.assert_array_equal(
+        np.asarray(bar_result.part_b), np.asarray(bar_result.membership_b) >= 0.5
+    )
     assert len(r.partial_correspondence()[2]) == int(r.part_b.sum())
 
 
@@ -128,10 +134,18 @@ def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shap
     the order of the one between the parts, and well above its partial ε)."""
     snake = datasets.articulated_shape("snake", seed=3).mask
     star = datasets.articulated_shape("star", seed=4).mask
-    x, y, c = (gj.load_shape(m, n_vertices=N_VERTICES) for m in (snake, star, datasets.composite(snake, star)))
-    xc, yc, xy = gj.partial_similarity(x, c), gj.partial_similarity(y, c), gj.partial_similarity(x, y)
+    x, y, c = (
+        gj.load_shape(m, n_vertices=N_VERTICES)
+        for m in (snake, star, datasets.composite(snake, star))
+    )
+    xc, yc, xy = (
+        gj.partial_similarity(x, c),
+        gj.partial_similarity(y, c),
+        gj.partial_similarity(x, y),
+    )
     d_xc, d_yc, d_xy = (float(r.salukwadze) for r in (xc, yc, xy))
     assert max(d_xc, d_yc) < 0.9 * d_xy
+
     def relative_gh(r, s, t):
         return float(r.epsilons[0]) / max(float(s.diameter), float(t.diameter))
 

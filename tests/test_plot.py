@@ -8,7 +8,9 @@ from gmds_jax import datasets
 from gmds_jax.plot import _intrinsic_colors, _pyplot, plot_correspondence
 
 
-@pytest.mark.parametrize("name, seed", [("human", 1), ("quadruped", 4), ("snake", 2), ("antler", 3)])
+@pytest.mark.parametrize(
+    "name, seed", [("human", 1), ("quadruped", 4), ("snake", 2), ("antler", 3)]
+)
 def test_cell_colours_follow_the_shape(name, seed):
     """Colours are a smooth function of position on the shape: the colour difference of two
     samples grows with their geodesic distance (rank correlation), and the two ends of the
@@ -32,13 +34,20 @@ def test_cell_colours_follow_the_shape(name, seed):
 def test_correspondence_figure_joins_the_highlighted_samples(tmp_path):
     from matplotlib.patches import ConnectionPatch
 
-    a, b = (gj.load_shape(datasets.articulated_shape("star", seed=s).mask, n_vertices=300) for s in (1, 2))
+    a, b = (
+        gj.load_shape(datasets.articulated_shape("star", seed=s).mask, n_vertices=300)
+        for s in (1, 2)
+    )
     result = gj.gromov_hausdorff(a, b, n_samples=20)
     fig, axes = _pyplot().subplots(1, 2)
     plot_correspondence(a, b, result, axes=axes, n_highlight=4)
     lines = [x for x in fig.artists if isinstance(x, ConnectionPatch)]
     assert len(lines) == 4
-    np.testing.assert_allclose([line.xy1 for line in lines], np.asarray(result.points_a)[:4], rtol=1e-6)
-    np.testing.assert_allclose([line.xy2 for line in lines], np.asarray(result.f_points)[:4], rtol=1e-6)
+    np.testing.assert_allclose(
+        [line.xy1 for line in lines], np.asarray(result.points_a)[:4], rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        [line.xy2 for line in lines], np.asarray(result.f_points)[:4], rtol=1e-6
+    )
     gj.plot.save_figure(fig, tmp_path / "corr.png")
     assert (tmp_path / "corr.png").stat().st_size > 10_000

@@ -59,7 +59,9 @@ def test_chunks_of_another_matrix_are_not_reused(shapes, tmp_path, monkeypatch):
     folder = tmp_path / "chunks"
     gj.pairwise_distances(shapes, checkpoint=folder, **SETTINGS)
     calls = _count_solves(monkeypatch)
-    other = gj.pairwise_distances(shapes[::-1], checkpoint=folder, **SETTINGS)  # other order: other pairs
+    other = gj.pairwise_distances(
+        shapes[::-1], checkpoint=folder, **SETTINGS
+    )  # other order: other pairs
     assert len(calls) == 3
     assert np.array_equal(other, gj.pairwise_distances(shapes[::-1], **SETTINGS))
     assert len(os.listdir(folder)) == 3  # the stale chunks were removed
@@ -70,7 +72,18 @@ def test_an_interrupted_matrix_command_resumes(tmp_path, monkeypatch, capsys):
     folder.mkdir()
     for k, art in enumerate(datasets.make_dataset(("star", "tongs"), 2, seed=6)):
         Image.fromarray(np.where(art.mask, 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
-    argv = ["matrix", str(folder), "--n-vertices", "200", "--n-samples", "10", "--batch-size", "2", "--threads", "1"]
+    argv = [
+        "matrix",
+        str(folder),
+        "--n-vertices",
+        "200",
+        "--n-samples",
+        "10",
+        "--batch-size",
+        "2",
+        "--threads",
+        "1",
+    ]
     assert main([*argv, "--out", str(tmp_path / "plain.npy"), "--no-resume"]) == 0
     saves = []
     real_save = _checkpoint.ChunkStore.save

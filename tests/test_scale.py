@@ -38,11 +38,18 @@ def _paths(folder):
 
 
 def _same(a: gj.Sampled, b: gj.Sampled) -> bool:
-    return all(np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))) for f in store.FIELDS)
+    return all(
+        np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))) for f in store.FIELDS
+    )
 
 
 def _entries(cache):
-    return sorted(os.path.join(d, n) for d, _, names in os.walk(cache) for n in names if n.endswith(store.SUFFIX))
+    return sorted(
+        os.path.join(d, n)
+        for d, _, names in os.walk(cache)
+        for n in names
+        if n.endswith(store.SUFFIX)
+    )
 
 
 def test_the_cache_prepares_each_file_once_and_never_uses_a_damaged_entry(folder, tmp_path):
@@ -64,8 +71,12 @@ def test_the_cache_prepares_each_file_once_and_never_uses_a_damaged_entry(folder
     raw[len(raw) // 3] ^= 1
     Path(entries[2]).write_bytes(bytes(raw))
     damaged = gj.PreparedShapes(_paths(folder), n_samples=8, cache=cache, **LOAD)
-    infos = [damaged.info(k) for k in range(5)]  # reads only the header: the truncated arrays and the
-    assert damaged.prepared == 1  # flipped bit are found when the arrays are read (sizes, CRC), below
+    infos = [
+        damaged.info(k) for k in range(5)
+    ]  # reads only the header: the truncated arrays and the
+    assert (
+        damaged.prepared == 1
+    )  # flipped bit are found when the arrays are read (sizes, CRC), below
     assert [i["fingerprint"] for i in infos] == [gj.distances.fingerprint(x) for x in reference]
     assert all(_same(damaged[k], reference[k]) for k in range(5)) and damaged.prepared == 3
     # other options, another sample count: other entries; the same bytes elsewhere: the same entry
@@ -101,7 +112,9 @@ def test_two_writers_filling_the_cache_at_once_get_whole_entries(folder, tmp_pat
         a, b = pool.map(fill, range(2))
     assert a == b and len(_entries(cache)) == 5
     assert all(store.load_prepared(e) is not None for e in _entries(cache))
-    assert not [n for d, _, names in os.walk(cache) for n in names if n.startswith(".")]  # no temporary files left
+    assert not [
+        n for d, _, names in os.walk(cache) for n in names if n.startswith(".")
+    ]  # no temporary files left
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +130,9 @@ def reference(folder, tmp_path_factory):
 def test_blocks_give_the_in_memory_matrix_exactly(reference, folder, block_size):
     D, shapes = reference
     assert np.array_equal(gj.pairwise_distances(shapes, block_size=block_size, **SETTINGS), D)
-    loaded = [gj.load_shape(p, **LOAD) for p in _paths(folder)]  # Shapes streamed through a spill folder
+    loaded = [
+        gj.load_shape(p, **LOAD) for p in _paths(folder)
+    ]  # Shapes streamed through a spill folder
     assert np.array_equal(gj.pairwise_distances(iter(loaded), block_size=block_size, **SETTINGS), D)
 
 
@@ -125,7 +140,12 @@ def test_the_plan_counts_blocks_and_memory(reference):
     _, shapes = reference
     infos = [shapes.info(k) for k in range(len(shapes))]
     plan = pairwise.matrix_plan(infos, 8, 2, 2)
-    assert plan["pairs"] == 10 and plan["blocks"] == 3 and plan["block_pairs"] == 6 and plan["shapes_in_flight"] == 4
+    assert (
+        plan["pairs"] == 10
+        and plan["blocks"] == 3
+        and plan["block_pairs"] == 6
+        and plan["shapes_in_flight"] == 4
+    )
     one = pairwise.padded_bytes(tuple(plan["padded_sizes"][0]), 8)
     assert plan["bytes_in_flight"] == 4 * one and one == plan["bytes_per_shape"]
     x = shapes[0]
@@ -153,7 +173,9 @@ def test_an_interrupted_streamed_matrix_resumes_exactly(reference, tmp_path, mon
     monkeypatch.setattr(_checkpoint.ChunkStore, "save", real_save)
     calls, real = [], pairwise._gh_chunk
     monkeypatch.setattr(pairwise, "_gh_chunk", lambda *a, **k: calls.append(1) or real(*a, **k))
-    assert np.array_equal(gj.pairwise_distances(shapes, block_size=2, checkpoint=tmp_path / "chunks", **SETTINGS), D)
+    assert np.array_equal(
+        gj.pairwise_distances(shapes, block_size=2, checkpoint=tmp_path / "chunks", **SETTINGS), D
+    )
     assert len(calls) == 6 - 3  # 10 pairs: 6 chunks, 3 stored before the interruption
 
 
@@ -185,7 +207,13 @@ def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path)
         print("equal")
         """
     )
-    out = subprocess.run([sys.executable, "-c", script], env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"), capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0 and "equal" in out.stdout, out.stderr[-3000:]
 
 
@@ -193,44 +221,136 @@ def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path)
 def test_two_processes_on_localhost_merge_to_the_one_process_matrix(folder, tmp_path):
     cache = tmp_path / "cache"  # cold: both processes fill it at once
     port = _free_port()
-    argv = [sys.executable, "-m", "gmds_jax", "matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache), "--out", str(tmp_path / "D.npy")]
+    argv = [
+        sys.executable,
+        "-m",
+        "gmds_jax",
+        "matrix",
+        str(folder),
+        *MATRIX_ARGS,
+        "--cache",
+        str(cache),
+        "--out",
+        str(tmp_path / "D.npy"),
+    ]
     procs = [
-        subprocess.Popen([*argv, "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(rank)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [
+                *argv,
+                "--coordinator",
+                f"127.0.0.1:{port}",
+                "--num-processes",
+                "2",
+                "--process-id",
+                str(rank),
+            ],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for rank in (0, 1)
     ]
     outputs = [p.communicate(timeout=600) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outputs]
-    assert main(["matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache), "--out", str(tmp_path / "one.npy")]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                *MATRIX_ARGS,
+                "--cache",
+                str(cache),
+                "--out",
+                str(tmp_path / "one.npy"),
+            ]
+        )
+        == 0
+    )
     assert np.array_equal(np.load(tmp_path / "D.npy"), np.load(tmp_path / "one.npy"))
-    assert "wrote" in outputs[0][0] and "wrote" not in outputs[1][0]  # the first process writes the outputs
+    assert (
+        "wrote" in outputs[0][0] and "wrote" not in outputs[1][0]
+    )  # the first process writes the outputs
 
 
 @pytest.mark.slow
 def test_a_matrix_killed_with_sigkill_resumes_to_the_same_matrix(folder, tmp_path):
     cache = tmp_path / "cache"
-    base = [sys.executable, "-m", "gmds_jax", "matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache)]
-    assert subprocess.run([*base, "--out", str(tmp_path / "plain.npy"), "--no-resume"], env=_env(), capture_output=True, timeout=600).returncode == 0
+    base = [
+        sys.executable,
+        "-m",
+        "gmds_jax",
+        "matrix",
+        str(folder),
+        *MATRIX_ARGS,
+        "--cache",
+        str(cache),
+    ]
+    assert (
+        subprocess.run(
+            [*base, "--out", str(tmp_path / "plain.npy"), "--no-resume"],
+            env=_env(),
+            capture_output=True,
+            timeout=600,
+        ).returncode
+        == 0
+    )
     out, chunks = tmp_path / "D.npy", tmp_path / ".D.npy.chunks"
-    proc = subprocess.Popen([*base, "--out", str(out), "--block-size", "2"], env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*base, "--out", str(out), "--block-size", "2"],
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None and not (chunks.is_dir() and len(os.listdir(chunks)) >= 2):
+    while (
+        time.time() < deadline
+        and proc.poll() is None
+        and not (chunks.is_dir() and len(os.listdir(chunks)) >= 2)
+    ):
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not out.exists(), "the run finished before it could be killed"
-    assert subprocess.run([*base, "--out", str(out), "--block-size", "2"], env=_env(), capture_output=True, timeout=600).returncode == 0
+    assert (
+        subprocess.run(
+            [*base, "--out", str(out), "--block-size", "2"],
+            env=_env(),
+            capture_output=True,
+            timeout=600,
+        ).returncode
+        == 0
+    )
     assert np.array_equal(np.load(out), np.load(tmp_path / "plain.npy"))
 
 
 def test_matrix_estimate_prints_the_plan_without_writing(folder, tmp_path, capsys):
     out = tmp_path / "D.npy"
-    assert main(["matrix", str(folder), *MATRIX_ARGS, "--cache", str(tmp_path / "c"), "--out", str(out), "--estimate"]) == 0
+    assert (
+        main(
+            [
+                "matrix",
+                str(folder),
+                *MATRIX_ARGS,
+                "--cache",
+                str(tmp_path / "c"),
+                "--out",
+                str(out),
+                "--estimate",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "5 shapes, 10 pairs" in text and "expected:" in text and "pairs/s" in text
     import json
 
     plan = json.loads(text.strip().splitlines()[-1])
-    assert plan["pairs"] == 10 and plan["pairs_per_s"] > 0 and plan["expected_peak_rss"] > plan["bytes_in_flight"]
+    assert (
+        plan["pairs"] == 10
+        and plan["pairs_per_s"] > 0
+        and plan["expected_peak_rss"] > plan["bytes_in_flight"]
+    )
     assert not out.exists()
 
 
@@ -240,7 +360,10 @@ def test_matrix_estimate_prints_the_plan_without_writing(folder, tmp_path, capsy
         (["--cache", "X", "--no-cache"], "choose one"),
         (["--coordinator", "127.0.0.1:1"], "needs --num-processes"),
         (["--num-processes", "2"], "go with --coordinator"),
-        (["--coordinator", "127.0.0.1:1", "--num-processes", "2", "--process-id", "2"], "must be below"),
+        (
+            ["--coordinator", "127.0.0.1:1", "--num-processes", "2", "--process-id", "2"],
+            "must be below",
+        ),
         (["--devices", "99"], "local device"),
     ],
 )
@@ -255,3 +378,29 @@ def test_pairwise_refuses_mismatched_prepared_shapes(reference):
         gj.pairwise_distances(shapes, n_samples=9, progress=False)
     with pytest.raises(ValueError, match="local device"):
         gj.pairwise_distances(shapes, n_samples=8, devices=5, progress=False)
+
+
+def test_an_interrupt_drops_the_queued_chunks(reference, tmp_path, monkeypatch):
+    """Ctrl-C stops within the chunks in flight: the block pair's queued chunks are not solved
+    (a thread pool's shutdown would otherwise run them all before the interrupt propagates)."""
+    _, shapes = reference
+    from gmds_jax import _checkpoint
+
+    in_memory = [shapes[k] for k in range(len(shapes))]
+    calls, real = [], pairwise._gh_chunk
+    monkeypatch.setattr(pairwise, "_gh_chunk", lambda *a, **k: calls.append(1) or real(*a, **k))
+
+    saves, real_save = [], _checkpoint.ChunkStore.save
+
+    def interrupted(self, *args):
+        if saves:  # Ctrl-C when the first queued chunk comes back (all 9 are queued by then)
+            raise KeyboardInterrupt
+        saves.append(1)
+        real_save(self, *args)
+
+    monkeypatch.setattr(_checkpoint.ChunkStore, "save", interrupted)
+    settings = dict(SETTINGS, batch_size=1, threads=2)  # 10 chunks of one pair
+    with pytest.raises(KeyboardInterrupt):
+        gj.pairwise_distances(in_memory, checkpoint=tmp_path / "chunks", **settings)
+    # the compiling chunk, the one that came back, and at most what the two threads had started
+    assert len(calls) <= 5

@@ -145,7 +145,9 @@ def _compact(mask: jax.Array) -> tuple[jax.Array, jax.Array]:
     rank = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32), axis=1) - 1
     rows = jnp.broadcast_to(jnp.arange(n)[:, None], mask.shape)
     cols = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), mask.shape)
-    order = jnp.zeros(mask.shape, jnp.int32).at[rows, jnp.where(mask, rank, m)].set(cols, mode="drop")
+    order = (
+        jnp.zeros(mask.shape, jnp.int32).at[rows, jnp.where(mask, rank, m)].set(cols, mode="drop")
+    )
     return order, jnp.sum(mask, 1)
 
 
@@ -271,8 +273,12 @@ def exact_geodesics(
         dist = jnp.sqrt(d0 * d0 + d1 * d1)
         # Ends on the boundary: the segment must leave into the shape (e.g. not a chord
         # across a notch that touches the boundary only at its ends).
-        ok_p = _in_wedge(rows(wedge_out, i * block)[:, None], rows(wedge_in, i * block)[:, None], d, line_tol)
-        ok_q = _in_wedge(rows(wedge_out, j * block)[None], rows(wedge_in, j * block)[None], -d, line_tol)
+        ok_p = _in_wedge(
+            rows(wedge_out, i * block)[:, None], rows(wedge_in, i * block)[:, None], d, line_tol
+        )
+        ok_q = _in_wedge(
+            rows(wedge_out, j * block)[None], rows(wedge_in, j * block)[None], -d, line_tol
+        )
         return jnp.where(~blocked & ok_p & ok_q, dist, big)
 
     tiles = jax.lax.map(visible_tile, pairs)  # (P, b, b): A on tile pair (I, J), I <= J
@@ -281,7 +287,11 @@ def exact_geodesics(
     tr, orr = reflex // block, reflex % block
     tq, oq = np.arange(V) // block, np.arange(V) % block
     up = tr[:, None] <= tq[None]
-    a_rv = tiles[jnp.asarray(pid)[tr][:, tq], jnp.where(up, orr[:, None], oq[None]), jnp.where(up, oq[None], orr[:, None])]
+    a_rv = tiles[
+        jnp.asarray(pid)[tr][:, tq],
+        jnp.where(up, orr[:, None], oq[None]),
+        jnp.where(up, oq[None], orr[:, None]),
+    ]
     a_rv = jnp.where(reflex_mask[:, None], a_rv, big)  # (R, V)
     # Shortest paths between reflex corners (Floyd-Warshall on A[R, R]) ...
     g = jnp.where(reflex_mask[None], a_rv[:, reflex], big)
@@ -293,7 +303,9 @@ def exact_geodesics(
         rp = x[None] - x[reflex][:, None]  # (R, V, 2)
         c_out = _cross(rp, wedge_out[reflex][:, None])
         c_in = _cross(rp, wedge_in[reflex][:, None])
-        pierce = ((c_out > line_tol) & (c_in < -line_tol)) | ((c_out < -line_tol) & (c_in > line_tol))
+        pierce = ((c_out > line_tol) & (c_in < -line_tol)) | (
+            (c_out < -line_tol) & (c_in > line_tol)
+        )
         a_t = jnp.where(pierce, big, a_rv)
         seen = jnp.any(jnp.isfinite(a_t).reshape(R, nb, block), -1).T  # (nb, R)
     else:
@@ -338,7 +350,9 @@ def exact_geodesics(
                     acc = jnp.minimum(acc, f[t, :, None] + r[t, None, :])
                 return acc
 
-            return jax.lax.fori_loop(0, jnp.where(need, steps, 0), step, jnp.full((block, block), big, dtype))
+            return jax.lax.fori_loop(
+                0, jnp.where(need, steps, 0), step, jnp.full((block, block), big, dtype)
+            )
 
         bent = jnp.minimum(via(i, j, rsteps[i], rorder[i]), via(j, i, rsteps[j], rorder[j]).T)
         t = jnp.where(jnp.isfinite(A), A, bent)
@@ -361,7 +375,8 @@ def _triangle_update_tables(vertices: np.ndarray, faces: np.ndarray):
         lab = np.linalg.norm(vertices[b] - vertices[a], axis=1)
         lac = np.linalg.norm(vertices[c] - vertices[a], axis=1)
         lbc = np.linalg.norm(vertices[c] - vertices[b], axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):  # a zero-length edge has no frame (inf, NaN): never causal
+        # a zero-length edge has no frame (inf, NaN): never causal
+        with np.errstate(divide="ignore", invalid="ignore"):
             cx = (lac**2 - lbc**2 + lab**2) / (2 * lab)
         cy = np.sqrt(np.maximum(lac**2 - cx**2, 0.0))
         out.append(np.stack([a, b, c], 1))
@@ -385,7 +400,13 @@ def _incidence(targets: np.ndarray, V: int) -> np.ndarray:
 
 @functools.partial(jax.jit, static_argnames=("chunk", "max_sweeps"))
 def marching_geodesics(
-    idx: jax.Array, geo: jax.Array, incidence: jax.Array, sources: jax.Array, *, chunk: int = 64, max_sweeps: int = 2000
+    idx: jax.Array,
+    geo: jax.Array,
+    incidence: jax.Array,
+    sources: jax.Array,
+    *,
+    chunk: int = 64,
+    max_sweeps: int = 2000,
 ) -> jax.Array:
     """Marching distances (S, V) from each source vertex; S a multiple of ``chunk``.
 
@@ -459,7 +480,9 @@ def _boundary_meeting(a: np.ndarray, b: np.ndarray, ends: np.ndarray) -> tuple[i
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     along = int(np.argmax(np.ptp(lo, axis=0)))
     order = np.argsort(lo[:, along], kind="stable")
-    end = np.searchsorted(lo[order, along], hi[order, along], side="right")  # sorted edges k+1..end-1 start inside edge k
+    end = np.searchsorted(
+        lo[order, along], hi[order, along], side="right"
+    )  # sorted edges k+1..end-1 start inside edge k
     count = end - np.arange(len(order)) - 1
     first = np.repeat(np.arange(len(order)), count)
     second = first + 1 + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
@@ -497,7 +520,11 @@ def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarra
     used[faces] = True
     if not used.all():
         count, first = np.count_nonzero(~used), int(np.argmin(used))
-        refuse(f"vertex {first} belongs to no triangle" if count == 1 else f"{count} vertices (the first: {first}) belong to no triangle")
+        refuse(
+            f"vertex {first} belongs to no triangle"
+            if count == 1
+            else f"{count} vertices (the first: {first}) belong to no triangle"
+        )
     area2 = signed_double_areas(vertices, faces)
     if area2.sum() < 0:  # consistently clockwise: the same region
         faces, area2 = faces[:, ::-1], -area2
@@ -512,7 +539,9 @@ def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarra
     keys, counts = np.unique(edges[:, 0] * len(vertices) + edges[:, 1], return_counts=True)
     if counts.max() > 1:
         u, v = divmod(int(keys[np.argmax(counts)]), len(vertices))
-        refuse(f"edge ({u}, {v}) has {counts.max()} triangles on the same side (overlapping or repeated triangles)")
+        refuse(
+            f"edge ({u}, {v}) has {counts.max()} triangles on the same side (overlapping or repeated triangles)"
+        )
     neighbors = face_neighbors(faces)
     f, k = np.nonzero(neighbors >= 0)
     adjacency = coo_matrix((np.ones(len(f)), (f, neighbors[f, k])), shape=(len(faces), len(faces)))
@@ -523,12 +552,18 @@ def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarra
     ends = np.stack([faces[f, k], faces[f, (k + 1) % 3]], 1)  # boundary edges, shape on the left
     starts = np.bincount(ends[:, 0], minlength=len(vertices))
     if starts.max() > 1:
-        refuse(f"its boundary touches itself at vertex {int(np.argmax(starts))} (two parts meet at a corner)")
+        refuse(
+            f"its boundary touches itself at vertex {int(np.argmax(starts))} (two parts meet at a corner)"
+        )
     meeting = _boundary_meeting(vertices[ends[:, 0]], vertices[ends[:, 1]], ends)
     if meeting is not None:
-        refuse(f"its boundary crosses or touches itself (edges {tuple(ends[meeting[0]].tolist())} and {tuple(ends[meeting[1]].tolist())})")
+        refuse(
+            f"its boundary crosses or touches itself (edges {tuple(ends[meeting[0]].tolist())} and {tuple(ends[meeting[1]].tolist())})"
+        )
     loops = boundary_loops(faces, neighbors)
-    loop_area2 = np.array([np.sum(_cross(vertices[loop], vertices[np.roll(loop, -1)])) for loop in loops])
+    loop_area2 = np.array(
+        [np.sum(_cross(vertices[loop], vertices[np.roll(loop, -1)])) for loop in loops]
+    )
     # Simple disjoint loops: each point is covered by as many triangles as CCW loops around it
     # minus CW ones; with one CCW loop, at most once.
     if np.count_nonzero(loop_area2 > 0) > 1:
@@ -539,7 +574,9 @@ def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarra
     return loops
 
 
-def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, chunk: int | None = None) -> jax.Array:
+def geodesic_matrix(
+    shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, chunk: int | None = None
+) -> jax.Array:
     """All-pairs geodesic (inner) distance matrix (V, V) of a planar triangle mesh.
 
     Args:
@@ -574,17 +611,29 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
         Vp = _bucket(V, chunk)
         loops = _polygon_boundary(vertices, faces)
         edges, w_out, w_in, reflex = polygon_corners(vertices, loops)
-        edges = _pushed_edges(edges, 1e-5 * np.abs(vertices).max())  # half the kernel's line tolerance
+        edges = _pushed_edges(
+            edges, 1e-5 * np.abs(vertices).max()
+        )  # half the kernel's line tolerance
         slot, src = _spatial_tiles(vertices, Vp // chunk, chunk)
         Ep, Rp = _coarse_bucket(len(edges), 1), _coarse_bucket(len(reflex), 2)
-        e = np.concatenate([edges, np.repeat(edges[:1, :1], Ep - len(edges), axis=0).repeat(2, axis=1)])
+        e = np.concatenate(
+            [edges, np.repeat(edges[:1, :1], Ep - len(edges), axis=0).repeat(2, axis=1)]
+        )
         r = np.concatenate([slot[reflex], np.zeros(Rp - len(reflex), dtype=np.int64)])
         rm = np.arange(Rp) < len(reflex)
         cast = lambda a: jax.device_put(np.asarray(a, dtype=dtype))  # noqa: E731 - host arrays in: nothing compiles per size
-        back = np.concatenate([slot, np.setdiff1d(np.arange(Vp), slot)]).astype(np.int32)  # mesh order, padding last
+        back = np.concatenate([slot, np.setdiff1d(np.arange(Vp), slot)]).astype(
+            np.int32
+        )  # mesh order, padding last
         d = exact_geodesics(
-            cast(vertices[src]), cast(e), cast(w_out[src]), cast(w_in[src]), jax.device_put(r.astype(np.int32)), jax.device_put(rm),
-            jax.device_put(back), block=chunk,
+            cast(vertices[src]),
+            cast(e),
+            cast(w_out[src]),
+            cast(w_in[src]),
+            jax.device_put(r.astype(np.int32)),
+            jax.device_put(rm),
+            jax.device_put(back),
+            block=chunk,
         )
         return jax.device_put(_unpadded(d, V))
     chunk = chunk or 64
@@ -593,7 +642,16 @@ def geodesic_matrix(shape, *, method: str = DEFAULT_METHOD, dtype=jnp.float32, c
     Sp = _bucket(V, chunk)
     src = np.concatenate([np.arange(V), np.zeros(Sp - V, dtype=np.int64)])
     d = marching_geodesics(
-        *(jax.device_put(a) for a in (idx.astype(np.int32), geo.astype(dtype), inc.astype(np.int32), src.astype(np.int32))), chunk=chunk
+        *(
+            jax.device_put(a)
+            for a in (
+                idx.astype(np.int32),
+                geo.astype(dtype),
+                inc.astype(np.int32),
+                src.astype(np.int32),
+            )
+        ),
+        chunk=chunk,
     )
     d = _unpadded(d, V, V)
     return jax.device_put(np.minimum(d, d.T))

@@ -64,7 +64,9 @@ def face_edges(faces: np.ndarray) -> np.ndarray:
 def signed_double_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) twice the signed area of each triangle (positive when counter-clockwise)."""
     p = vertices[faces]
-    return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
+        p[:, 2, 0] - p[:, 0, 0]
+    )
 
 
 def face_neighbors(faces: np.ndarray) -> np.ndarray:

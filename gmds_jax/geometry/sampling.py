@@ -30,7 +30,9 @@ def _as_array(x):
 def _matrix_size(D, name: str) -> int:
     """V of a square distance matrix D (V, V) of real numbers, or ``ValueError``."""
     if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] == 0:
-        raise ValueError(f"{name}: D must be a square (V, V) distance matrix with V >= 1, got shape {D.shape}")
+        raise ValueError(
+            f"{name}: D must be a square (V, V) distance matrix with V >= 1, got shape {D.shape}"
+        )
     if not (jnp.issubdtype(D.dtype, jnp.floating) or jnp.issubdtype(D.dtype, jnp.integer)):
         raise ValueError(f"{name}: D must hold real distances, got dtype {D.dtype}")
     return D.shape[0]
@@ -42,14 +44,18 @@ def _check_distances(block: np.ndarray, name: str, what: str = "D") -> None:
     if not (block >= 0).all():
         if np.isnan(block).any():
             raise ValueError(f"{name}: {what} contains NaN distances")
-        raise ValueError(f"{name}: {what} contains negative distances (min {block.min():.6g}); distances must be >= 0")
+        raise ValueError(
+            f"{name}: {what} contains negative distances (min {block.min():.6g}); distances must be >= 0"
+        )
 
 
 def _vertex_indices(samples, V: int, name: str):
     """``samples`` as a 1-D array of indices into V vertices, or ``ValueError``."""
     samples = _as_array(samples)
     if samples.ndim != 1 or samples.shape[0] == 0 or not jnp.issubdtype(samples.dtype, jnp.integer):
-        raise ValueError(f"{name}: samples must be a non-empty 1-D array of vertex indices, got shape {samples.shape} of {samples.dtype}")
+        raise ValueError(
+            f"{name}: samples must be a non-empty 1-D array of vertex indices, got shape {samples.shape} of {samples.dtype}"
+        )
     if not _traced(samples):
         host = np.asarray(samples)
         if host.min() < 0 or host.max() >= V:
@@ -72,7 +78,9 @@ def _farthest_point_sampling(D: jax.Array, n: int, start: jax.Array, valid: jax.
     return samples
 
 
-def farthest_point_sampling(D: jax.Array, n: int, *, start: int | jax.Array = 0, mask: jax.Array | None = None) -> jax.Array:
+def farthest_point_sampling(
+    D: jax.Array, n: int, *, start: int | jax.Array = 0, mask: jax.Array | None = None
+) -> jax.Array:
     """Indices (n,) of a farthest-point sampling of the vertices under metric D (V, V).
 
     Each new sample is the vertex farthest (in D) from those already chosen, so the first k
@@ -86,7 +94,9 @@ def farthest_point_sampling(D: jax.Array, n: int, *, start: int | jax.Array = 0,
     """
     name = "farthest_point_sampling"
     if _traced(n):
-        raise ValueError(f"{name}: n must be a concrete integer (it is the length of the result), not a traced value")
+        raise ValueError(
+            f"{name}: n must be a concrete integer (it is the length of the result), not a traced value"
+        )
     n = positive_int(n, f"{name}: n")
     D = _as_array(D)
     V = _matrix_size(D, name)
@@ -99,23 +109,31 @@ def farthest_point_sampling(D: jax.Array, n: int, *, start: int | jax.Array = 0,
         raise ValueError(f"{name}: start must be a vertex index in [0, {V - 1}], got {int(start)}")
     valid = np.ones(V, bool) if mask is None else _as_array(mask)
     if valid.shape != (V,) or valid.dtype != bool:
-        raise ValueError(f"{name}: mask must be a ({V},) bool array (one flag per row of D), got shape {valid.shape} of {valid.dtype}")
+        raise ValueError(
+            f"{name}: mask must be a ({V},) bool array (one flag per row of D), got shape {valid.shape} of {valid.dtype}"
+        )
     concrete = not (_traced(D) or _traced(start) or _traced(valid))
     if not _traced(valid):
         count = int(np.count_nonzero(np.asarray(valid)))
         if count == 0:
             raise ValueError(f"{name}: mask selects no vertex")
         if n > count:
-            raise ValueError(f"{name}: n must be at most {count}, the number of vertices mask selects, got {n}")
+            raise ValueError(
+                f"{name}: n must be at most {count}, the number of vertices mask selects, got {n}"
+            )
         if not _traced(start) and not np.asarray(valid)[int(start)]:
-            raise ValueError(f"{name}: start must be a vertex that mask selects; vertex {int(start)} is masked out")
+            raise ValueError(
+                f"{name}: start must be a vertex that mask selects; vertex {int(start)} is masked out"
+            )
     if concrete:
         host, keep = np.asarray(D), np.asarray(valid)
         _check_distances(host if mask is None else host[np.ix_(keep, keep)], name)
         diagonal = np.diagonal(host)[keep]
         if (diagonal != 0).any():
             i = int(np.flatnonzero(keep)[np.argmax(diagonal != 0)])
-            raise ValueError(f"{name}: D's diagonal must be 0 (a vertex's distance to itself), got D[{i}, {i}] = {host[i, i]:.6g}")
+            raise ValueError(
+                f"{name}: D's diagonal must be 0 (a vertex's distance to itself), got D[{i}, {i}] = {host[i, i]:.6g}"
+            )
     samples = _farthest_point_sampling(D, n, start, valid)
     if concrete:
         # With a zero diagonal a sample repeats only once every vertex is at distance 0 from
@@ -162,8 +180,12 @@ def voronoi_areas(D: jax.Array, samples: jax.Array, areas: jax.Array) -> jax.Arr
     name = "voronoi_areas"
     D, samples, V = _voronoi_arguments(D, samples, name)
     areas = _as_array(areas)
-    if areas.shape != (V,) or not (jnp.issubdtype(areas.dtype, jnp.floating) or jnp.issubdtype(areas.dtype, jnp.integer)):
-        raise ValueError(f"{name}: areas must be a ({V},) array of numbers (one area per vertex of D), got shape {areas.shape} of {areas.dtype}")
+    if areas.shape != (V,) or not (
+        jnp.issubdtype(areas.dtype, jnp.floating) or jnp.issubdtype(areas.dtype, jnp.integer)
+    ):
+        raise ValueError(
+            f"{name}: areas must be a ({V},) array of numbers (one area per vertex of D), got shape {areas.shape} of {areas.dtype}"
+        )
     if not _traced(areas):
         host = np.asarray(areas)
         if not (np.isfinite(host) & (host >= 0)).all():

@@ -47,7 +47,9 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
                 im = im.convert("RGB")
             arr = np.array(im)
     except Exception as err:  # PIL's decoders raise many types on damaged files (OSError, SyntaxError, struct.error, ...)
-        raise ValueError(f"cannot read {path!r} as an image: {str(err) or type(err).__name__}") from err
+        raise ValueError(
+            f"cannot read {path!r} as an image: {str(err) or type(err).__name__}"
+        ) from err
     if arr.ndim == 0 or arr.size == 0:
         raise ValueError(f"image {path!r} has no pixels")
     return arr
@@ -57,13 +59,17 @@ def check_binarize_options(threshold, foreground, caller: str = "binarize") -> f
     """``threshold`` (None or a finite number) as a float or None, after checking ``foreground``;
     ``ValueError`` naming ``caller`` otherwise."""
     if not isinstance(foreground, str) or foreground not in FOREGROUNDS:
-        raise ValueError(f"{caller}: foreground must be 'auto', 'dark' or 'light', got {foreground!r}")
+        raise ValueError(
+            f"{caller}: foreground must be 'auto', 'dark' or 'light', got {foreground!r}"
+        )
     return None if threshold is None else finite_number(threshold, f"{caller}: threshold")
 
 
 def _full_scale(a: np.ndarray) -> float:
     """The value of "opaque" / "white" in ``a``'s units."""
-    return {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(a.dtype, max(1.0, float(a.max())))
+    return {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(
+        a.dtype, max(1.0, float(a.max()))
+    )
 
 
 def _grey_levels(image: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -124,14 +130,22 @@ def binarize(
     a = np.asarray(image)
     if a.dtype != bool and a.dtype.kind not in "iuf":
         raise ValueError(f"binarize: an image must hold real numbers or bools, got dtype {a.dtype}")
-    if a.ndim not in (2, 3) or min(a.shape[:2]) < 1 or (a.ndim == 3 and a.shape[2] not in (1, 2, 3, 4)):
-        raise ValueError(f"binarize: expected an (H, W) grey image or an (H, W, 2|3|4) grey+alpha/RGB/RGBA image, got shape {a.shape}")
+    if (
+        a.ndim not in (2, 3)
+        or min(a.shape[:2]) < 1
+        or (a.ndim == 3 and a.shape[2] not in (1, 2, 3, 4))
+    ):
+        raise ValueError(
+            f"binarize: expected an (H, W) grey image or an (H, W, 2|3|4) grey+alpha/RGB/RGBA image, got shape {a.shape}"
+        )
     grey, is_mask = _grey_levels(a)
     if not np.all(np.isfinite(grey)):
         raise ValueError("image contains NaN or infinite values")
     lo, hi = float(grey.min()), float(grey.max())
     if hi == lo:
-        raise ValueError("image has a single grey level: there is no shape to separate from the background")
+        raise ValueError(
+            "image has a single grey level: there is no shape to separate from the background"
+        )
     if threshold is None:
         threshold = 0.5 * (lo + hi)
         span = hi - lo

@@ -46,7 +46,10 @@ def _key(path: str, options: dict) -> str:
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
-    h.update(repr(sorted(options.items())).encode() + source_digest(os.path.dirname(os.path.abspath(__file__))).encode())
+    h.update(
+        repr(sorted(options.items())).encode()
+        + source_digest(os.path.dirname(os.path.abspath(__file__))).encode()
+    )
     return h.hexdigest()
 
 
@@ -78,7 +81,11 @@ def cached_mesh(path, options: dict, build):
     finally:
         for w in caught:  # raised as usual, and stored for the next load
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    about_image = [w for w in caught if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
+    about_image = [
+        w
+        for w in caught
+        if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))
+    ]
     try:
         with atomic_path(file) as tmp:
             with open(tmp, "wb") as fh:
@@ -87,7 +94,9 @@ def cached_mesh(path, options: dict, build):
                     vertices=vertices,
                     faces=faces,
                     warnings=np.array([str(w.message) for w in about_image], dtype=str),
-                    warning_categories=np.array([w.category.__name__ for w in about_image], dtype=str),
+                    warning_categories=np.array(
+                        [w.category.__name__ for w in about_image], dtype=str
+                    ),
                 )
     except OSError as err:
         warnings.warn(f"gmds_jax: could not store a mesh in {folder}: {err}", stacklevel=3)

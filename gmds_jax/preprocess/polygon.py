@@ -70,7 +70,9 @@ def segments_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
 
 
 def _orient(p, q, r):
-    return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+    return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (
+        r[..., 0] - p[..., 0]
+    )
 
 
 def _crossings(a: np.ndarray, b: np.ndarray, rows: slice) -> np.ndarray:
@@ -125,13 +127,17 @@ def _ring_array(ring, k: int) -> np.ndarray:
     try:
         r = np.asarray(ring)
     except ValueError:  # ragged
-        raise ValueError(f"polygon ring {k} must be an (n, 2) array of xy vertices, got {reprlib.repr(ring)}") from None
+        raise ValueError(
+            f"polygon ring {k} must be an (n, 2) array of xy vertices, got {reprlib.repr(ring)}"
+        ) from None
     if r.dtype == object:
         r = numbers_of(r, f"polygon ring {k} must hold xy coordinates (numbers)")
     if r.dtype.kind not in "biuf":
         raise ValueError(f"polygon ring {k} must hold real xy coordinates, got dtype {r.dtype}")
     if r.ndim != 2 or r.shape[1] != 2:
-        raise ValueError(f"polygon ring {k} must be an (n, 2) array of xy vertices, got shape {r.shape}")
+        raise ValueError(
+            f"polygon ring {k} must be an (n, 2) array of xy vertices, got shape {r.shape}"
+        )
     return r.astype(np.float64)
 
 
@@ -156,7 +162,9 @@ def validate_polygon(source) -> list[np.ndarray]:
     """
     rings_in = _rings(source)
     if not rings_in:
-        raise ValueError("polygon has no rings: expected an (n, 2) array of xy vertices or a list of them")
+        raise ValueError(
+            "polygon has no rings: expected an (n, 2) array of xy vertices or a list of them"
+        )
     rings = []
     for k, r in enumerate(rings_in):
         r = _ring_array(r, k)
@@ -165,7 +173,9 @@ def validate_polygon(source) -> list[np.ndarray]:
         scale = max(1.0, float(np.abs(r).max())) if r.size else 1.0
         r = _clean_ring(r, scale)
         if len(r) < 3:
-            raise ValueError(f"polygon ring {k} has {len(r)} distinct point{'' if len(r) == 1 else 's'}; at least 3 are needed")
+            raise ValueError(
+                f"polygon ring {k} has {len(r)} distinct point{'' if len(r) == 1 else 's'}; at least 3 are needed"
+            )
         spread = np.linalg.svd(r - r.mean(0), compute_uv=False)
         if spread[1] <= 1e-12 * scale:
             raise ValueError(f"polygon ring {k} has zero area (collinear points)")
@@ -196,13 +206,19 @@ def _pixels(value, name: str) -> float:
     return number
 
 
-def check_polygon_options(simplify_tolerance, min_hole_area, on_multiple, caller: str = "mask_to_polygon"):
+def check_polygon_options(
+    simplify_tolerance, min_hole_area, on_multiple, caller: str = "mask_to_polygon"
+):
     """(simplify_tolerance, min_hole_area) as floats (min_hole_area None stays None), after
     checking ``on_multiple``; ``ValueError`` naming ``caller`` otherwise."""
     if not isinstance(on_multiple, str) or on_multiple not in ON_MULTIPLE:
-        raise ValueError(f"{caller}: on_multiple must be 'warn', 'error' or 'ignore', got {on_multiple!r}")
+        raise ValueError(
+            f"{caller}: on_multiple must be 'warn', 'error' or 'ignore', got {on_multiple!r}"
+        )
     tolerance = _pixels(simplify_tolerance, f"{caller}: simplify_tolerance")
-    return tolerance, None if min_hole_area is None else _pixels(min_hole_area, f"{caller}: min_hole_area")
+    return tolerance, None if min_hole_area is None else _pixels(
+        min_hole_area, f"{caller}: min_hole_area"
+    )
 
 
 def mask_to_polygon(
@@ -230,10 +246,14 @@ def mask_to_polygon(
     from scipy import ndimage
     from skimage import measure
 
-    simplify_tolerance, min_hole_area = check_polygon_options(simplify_tolerance, min_hole_area, on_multiple)
+    simplify_tolerance, min_hole_area = check_polygon_options(
+        simplify_tolerance, min_hole_area, on_multiple
+    )
     mask = np.asarray(mask)
     if mask.ndim != 2 or mask.dtype.kind not in "biuf":
-        raise ValueError(f"mask_to_polygon: mask must be an (H, W) bool array, got {mask.dtype} of shape {mask.shape}")
+        raise ValueError(
+            f"mask_to_polygon: mask must be an (H, W) bool array, got {mask.dtype} of shape {mask.shape}"
+        )
     mask = mask.astype(bool)
     labels, n = ndimage.label(mask)  # 4-connectivity: diagonal touches are separate parts
     if n == 0:
@@ -267,7 +287,9 @@ def mask_to_polygon(
     closed.sort(key=lambda r: -abs(signed_area(r[:-1])))
     tol = simplify_tolerance
     while True:
-        simplified = [measure.approximate_polygon(c, tol)[:-1] if tol > 0 else c[:-1] for c in closed]
+        simplified = [
+            measure.approximate_polygon(c, tol)[:-1] if tol > 0 else c[:-1] for c in closed
+        ]
         simplified = [s if len(s) >= 3 else c[:-1] for s, c in zip(simplified, closed)]
         try:
             return validate_polygon(simplified), component

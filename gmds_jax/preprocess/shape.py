@@ -50,7 +50,9 @@ def _warnings_at_caller(function):
 
 def _check_method(method, caller: str) -> None:
     if not isinstance(method, str) or method not in METHODS:
-        raise ValueError(f"{caller}: geodesic_method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+        raise ValueError(
+            f"{caller}: geodesic_method must be one of {', '.join(map(repr, METHODS))}, got {method!r}"
+        )
 
 
 def _numeric(a: np.ndarray) -> np.ndarray:
@@ -71,7 +73,9 @@ def _polygon_or_image(source) -> tuple[str, object]:
     ``MIN_IMAGE_SIDE`` pixels each way — narrower ones are mis-shaped polygons."""
     if isinstance(source, (list, tuple)):
         if len(source) == 0:
-            raise ValueError(f"source is an empty {type(source).__name__}; expected {_SOURCE_KINDS}")
+            raise ValueError(
+                f"source is an empty {type(source).__name__}; expected {_SOURCE_KINDS}"
+            )
         try:
             source = np.asarray(source)
         except ValueError:  # rings of different lengths
@@ -101,7 +105,9 @@ def _polygon_or_image(source) -> tuple[str, object]:
 
 def _check_image_size(image: np.ndarray) -> None:
     if min(image.shape[:2]) < MIN_IMAGE_SIDE:
-        raise ValueError(f"image of {image.shape[0]}×{image.shape[1]} pixels is too small: a silhouette needs at least {MIN_IMAGE_SIDE} pixels each way")
+        raise ValueError(
+            f"image of {image.shape[0]}×{image.shape[1]} pixels is too small: a silhouette needs at least {MIN_IMAGE_SIDE} pixels each way"
+        )
 
 
 @_warnings_at_caller
@@ -116,7 +122,9 @@ def source_to_polygon(
 ) -> list[np.ndarray]:
     """The validated polygon rings (outer CCW, holes CW) of an image path, array or polygon."""
     threshold = check_binarize_options(threshold, foreground, "source_to_polygon")
-    simplify_tolerance, min_hole_area = check_polygon_options(simplify_tolerance, min_hole_area, on_multiple, "source_to_polygon")
+    simplify_tolerance, min_hole_area = check_polygon_options(
+        simplify_tolerance, min_hole_area, on_multiple, "source_to_polygon"
+    )
     if isinstance(source, (str, os.PathLike)):
         image = read_image(source)
     else:
@@ -126,15 +134,24 @@ def source_to_polygon(
         image = value
     _check_image_size(image)
     mask = binarize(image, threshold=threshold, foreground=foreground)
-    rings, _ = mask_to_polygon(mask, simplify_tolerance=simplify_tolerance, min_hole_area=min_hole_area, on_multiple=on_multiple)
+    rings, _ = mask_to_polygon(
+        mask,
+        simplify_tolerance=simplify_tolerance,
+        min_hole_area=min_hole_area,
+        on_multiple=on_multiple,
+    )
     return rings
 
 
-def shape_from_mesh(vertices, faces, *, geodesic_method: str = DEFAULT_METHOD, dtype=jnp.float32) -> Shape:
+def shape_from_mesh(
+    vertices, faces, *, geodesic_method: str = DEFAULT_METHOD, dtype=jnp.float32
+) -> Shape:
     """Build a ``Shape`` (neighbours, areas, boundary, geodesics) from a planar triangle mesh."""
     dtype = float_dtype(dtype)
     _check_method(geodesic_method, "shape_from_mesh")
-    D = geodesic_matrix((vertices, faces), method=geodesic_method, dtype=dtype)  # first: it checks the mesh
+    D = geodesic_matrix(
+        (vertices, faces), method=geodesic_method, dtype=dtype
+    )  # first: it checks the mesh
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     neighbors = face_neighbors(faces)
@@ -143,7 +160,9 @@ def shape_from_mesh(vertices, faces, *, geodesic_method: str = DEFAULT_METHOD, d
     boundary[faces[f, k]] = True
     boundary[faces[f, (k + 1) % 3]] = True
     return Shape(
-        vertices=jax.device_put(vertices.astype(dtype)),  # host arrays: jnp.asarray would compile per size
+        vertices=jax.device_put(
+            vertices.astype(dtype)
+        ),  # host arrays: jnp.asarray would compile per size
         faces=jax.device_put(faces.astype(np.int32)),
         neighbors=jax.device_put(neighbors.astype(np.int32)),
         areas=jax.device_put(vertex_areas(vertices, faces).astype(dtype)),
@@ -198,12 +217,20 @@ def load_shape(
     """
     n_vertices = check_n_vertices(n_vertices, "load_shape")
     threshold = check_binarize_options(threshold, foreground, "load_shape")
-    simplify_tolerance, min_hole_area = check_polygon_options(simplify_tolerance, min_hole_area, on_multiple, "load_shape")
+    simplify_tolerance, min_hole_area = check_polygon_options(
+        simplify_tolerance, min_hole_area, on_multiple, "load_shape"
+    )
     _check_method(geodesic_method, "load_shape")
     dtype = float_dtype(dtype)
     if not isinstance(cache, (bool, np.bool_)):
         raise ValueError(f"load_shape: cache must be True or False, got {cache!r}")
-    meshing = dict(threshold=threshold, foreground=foreground, simplify_tolerance=simplify_tolerance, min_hole_area=min_hole_area, on_multiple=on_multiple)
+    meshing = dict(
+        threshold=threshold,
+        foreground=foreground,
+        simplify_tolerance=simplify_tolerance,
+        min_hole_area=min_hole_area,
+        on_multiple=on_multiple,
+    )
 
     def build():
         return triangulate_polygon(source_to_polygon(source, **meshing), n_vertices)

@@ -26,7 +26,13 @@ from .._checks import positive_int
 from ..geometry.mesh import face_edges, signed_double_areas
 from .polygon import points_in_polygon, polygon_area, ring_edges, segments_distance
 
-__all__ = ["triangulate_polygon", "triangle_angles", "check_n_vertices", "MIN_VERTICES", "MAX_VERTICES"]
+__all__ = [
+    "triangulate_polygon",
+    "triangle_angles",
+    "check_n_vertices",
+    "MIN_VERTICES",
+    "MAX_VERTICES",
+]
 
 MIN_VERTICES = 30
 MAX_VERTICES = 50_000
@@ -102,9 +108,13 @@ def _conforming_delaunay(rings: list[np.ndarray], interior: np.ndarray, max_spli
         a, b = ring_edges(rings)
         mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
         # (distance to the circle's centre) / radius < 1.05 means inside, with a margin
-        ratio = _row_min(lambda p: np.linalg.norm(p[:, None] - mid[None], axis=-1) / rad[None], interior)
+        ratio = _row_min(
+            lambda p: np.linalg.norm(p[:, None] - mid[None], axis=-1) / rad[None], interior
+        )
         interior = interior[ratio >= 1.05]
-    raise ValueError("could not make a conforming triangulation: the polygon is too thin for this resolution")
+    raise ValueError(
+        "could not make a conforming triangulation: the polygon is too thin for this resolution"
+    )
 
 
 def _split_segments(ring: np.ndarray, split: np.ndarray) -> np.ndarray:
@@ -124,7 +134,9 @@ def triangle_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     for k in range(3):
         u = p[:, (k + 1) % 3] - p[:, k]
         v = p[:, (k + 2) % 3] - p[:, k]
-        cos = np.sum(u * v, 1) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300)
+        cos = np.sum(u * v, 1) / np.maximum(
+            np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300
+        )
         out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
     return np.stack(out, 1)
 
@@ -181,7 +193,9 @@ def _mesh_once(rings: list[np.ndarray], h: float):
 
 def _vertex_estimate(area: float, perimeter: float, h: float) -> float:
     # hexagonal lattice density 2 / (sqrt(3) h^2), minus the cleared band, plus boundary points
-    return 2.0 * max(area - _CLEARANCE * h * perimeter, 0.0) / (np.sqrt(3.0) * h * h) + perimeter / h
+    return (
+        2.0 * max(area - _CLEARANCE * h * perimeter, 0.0) / (np.sqrt(3.0) * h * h) + perimeter / h
+    )
 
 
 def check_n_vertices(n_vertices, caller: str = "triangulate_polygon") -> int:

@@ -44,7 +44,9 @@ def _distance_profiles(table, grid: int):
     return jnp.minimum(k - left, right - k)
 
 
-def gh_lower_bound(table_x: Float[Array, "n n"], table_y: Float[Array, "m m"], grid: int = GRID) -> Float[Array, ""]:
+def gh_lower_bound(
+    table_x: Float[Array, "n n"], table_y: Float[Array, "m m"], grid: int = GRID
+) -> Float[Array, ""]:
     """A certified lower bound on d_GH between the finite spaces with distance tables
     ``table_x`` (n, n) and ``table_y`` (m, m) (zero diagonals), in their units; pure, jit/vmap-able.
 
@@ -60,6 +62,7 @@ def gh_lower_bound(table_x: Float[Array, "n n"], table_y: Float[Array, "m m"], g
         return jnp.clip(jnp.round(table / step), 0, grid - 1).astype(jnp.int32)
 
     px, py = _distance_profiles(rounded(table_x), grid), _distance_profiles(rounded(table_y), grid)
+
     # H of the rounded rows, in grid steps (an integer: exact); minus one step for the rounding.
     # A scan over the grid keeps the temporaries at (n, m): no (n, m, T) array to allocate.
     def widest(h, columns):
@@ -72,6 +75,12 @@ def gh_lower_bound(table_x: Float[Array, "n n"], table_y: Float[Array, "m m"], g
     # The eccentricity bound (max of each row, exactly) is contained in the distance-set
     # bound but not in its grid version: with it the bound is exact against a point.
     eccentricity = jnp.abs(jnp.max(table_x, axis=1)[:, None] - jnp.max(table_y, axis=1)[None, :])
-    bound = jnp.maximum(bound, 0.5 * jnp.maximum(jnp.max(jnp.min(eccentricity, axis=1)), jnp.max(jnp.min(eccentricity, axis=0))))
+    bound = jnp.maximum(
+        bound,
+        0.5
+        * jnp.maximum(
+            jnp.max(jnp.min(eccentricity, axis=1)), jnp.max(jnp.min(eccentricity, axis=0))
+        ),
+    )
     rounding = 8 * jnp.finfo(table_x.dtype).eps * scale
     return jnp.maximum(bound - rounding, 0.0)

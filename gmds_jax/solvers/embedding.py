@@ -27,7 +27,17 @@ from jaxtyping import Array, Float, Int
 from .._ops import sum_last, total
 from ..problems import Sampled
 
-__all__ = ["MeshPoints", "field", "at_points", "point_to_point", "vertex_to_points", "simplex_qp", "sweep", "place_at_vertices", "points_xy"]
+__all__ = [
+    "MeshPoints",
+    "field",
+    "at_points",
+    "point_to_point",
+    "vertex_to_points",
+    "simplex_qp",
+    "sweep",
+    "place_at_vertices",
+    "points_xy",
+]
 
 
 class MeshPoints(eqx.Module):
@@ -72,7 +82,9 @@ def place_at_vertices(X: Sampled, vids) -> MeshPoints:
 
 
 def _quad(H, h, b):
-    return jnp.sum(b[..., :, None] * H * b[..., None, :], axis=(-2, -1)) - 2.0 * jnp.sum(h * b, axis=-1)
+    return jnp.sum(b[..., :, None] * H * b[..., None, :], axis=(-2, -1)) - 2.0 * jnp.sum(
+        h * b, axis=-1
+    )
 
 
 def simplex_qp(H, h):
@@ -106,7 +118,11 @@ def simplex_qp(H, h):
     off = jnp.stack([H[0, 1], H[1, 2], H[2, 0]])
     dHd = diag + diag_c - 2.0 * off
     num = h - jnp.roll(h, -1) - off + diag_c
-    s = jnp.where(dHd > 1e-12 * (jnp.sum(diag) + 1e-30), jnp.clip(num / jnp.where(dHd > 0, dHd, 1.0), 0.0, 1.0), (num > 0).astype(dtype))
+    s = jnp.where(
+        dHd > 1e-12 * (jnp.sum(diag) + 1e-30),
+        jnp.clip(num / jnp.where(dHd > 0, dHd, 1.0), 0.0, 1.0),
+        (num > 0).astype(dtype),
+    )
     edges = s[:, None] * eye + (1.0 - s)[:, None] * jnp.roll(eye, 1, axis=1)
     cands = jnp.concatenate([b_in[None], edges])  # (4, 3)
     costs = _quad(H, h, cands)
@@ -141,7 +157,9 @@ def _line_search(c1, c2, c3, c4):
     a, b, c = 12 * c4, 6 * c3, 2 * c2
     disc = b * b - 4 * a * c
     q = -0.5 * (b + jnp.where(b < 0, -1.0, 1.0) * jnp.sqrt(jnp.maximum(disc, 0.0)))
-    roots = jnp.stack([jnp.where(a != 0, q / nonzero(a), -c / nonzero(b)), c / nonzero(q), -c3 / nonzero(4 * c4)])
+    roots = jnp.stack(
+        [jnp.where(a != 0, q / nonzero(a), -c / nonzero(b)), c / nonzero(q), -c3 / nonzero(4 * c4)]
+    )
     real = jnp.stack([disc >= 0, disc >= 0, c4 != 0]) & jnp.isfinite(roots)
     inner = jnp.sort(jnp.where(real, jnp.clip(roots, 0.0, 1.0), 0.0))
     ends = jnp.concatenate([jnp.zeros(1, c1.dtype), inner, jnp.ones(1, c1.dtype)])
@@ -172,7 +190,9 @@ def with_field(X, pts: MeshPoints) -> Field:
     return Field(pts, field(X, pts))
 
 
-def sweep(state: Field, X: Sampled, fixed_columns, targets, weights, n_sweeps: int = 1, bound=None) -> Field:
+def sweep(
+    state: Field, X: Sampled, fixed_columns, targets, weights, n_sweeps: int = 1, bound=None
+) -> Field:
     """``n_sweeps`` parallel (Jacobi) block steps of all points (eq. 31-33), each followed by
     the face hops (Algorithm 2, steps 8-17).
 
@@ -210,10 +230,14 @@ def sweep(state: Field, X: Sampled, fixed_columns, targets, weights, n_sweeps: i
         Fc = fixed_columns[corners]  # (n, 3, m)
         # Block quadratics bᵀHb − 2hᵀb of every point (eq. 32), the others fixed.
         wP, wF = P * w_pts[:, None, :], Fc * w_fix[:, None, :]
-        H = sum_last(wP[:, :, None, :] * P[:, None, :, :]) + sum_last(wF[:, :, None, :] * Fc[:, None, :, :])
+        H = sum_last(wP[:, :, None, :] * P[:, None, :, :]) + sum_last(
+            wF[:, :, None, :] * Fc[:, None, :, :]
+        )
         h = sum_last(wP * e_pts[:, None, :]) + sum_last(wF * e_fix[:, None, :])
         b_qp, cost_qp = jax.vmap(simplex_qp)(H, h)
-        b_new = jnp.where((_quad(H, h, b) <= cost_qp)[:, None], b, b_qp)  # monotone even under rounding
+        b_new = jnp.where(
+            (_quad(H, h, b) <= cost_qp)[:, None], b, b_qp
+        )  # monotone even under rounding
         values_new = field(X, MeshPoints(pts.faces, b_new))
         P_new = values_new[corners]
         # Along b(t) = (1 − t) b + t b_new: d_ij(t) = d0 + d1 t + d2 t² (pairs, bilinear) and
@@ -249,7 +273,9 @@ def sweep(state: Field, X: Sampled, fixed_columns, targets, weights, n_sweeps: i
     # folds the per-pair line search into the hop's gathers and repeats it for every gathered
     # element: 10× slower hops in the partial solver.)
     no_hop = (jnp.zeros_like(targets[:, :n]), jnp.zeros_like(targets[:, n:])) * 2
-    carry = jax.lax.fori_loop(0, 2 * n_sweeps, lambda k, c: jax.lax.cond(k % 2 == 0, step, hop, c), (state, no_hop))
+    carry = jax.lax.fori_loop(
+        0, 2 * n_sweeps, lambda k, c: jax.lax.cond(k % 2 == 0, step, hop, c), (state, no_hop)
+    )
     return carry[0]
 
 
@@ -283,7 +309,11 @@ def _hops(pts: MeshPoints, X: Sampled, values, fixed_columns, bound, d_t, c_t, w
     # On an edge: one probe, the far vertex of the face across it.
     k = jnp.argmax(zero, axis=1)
     across = X.neighbors[t, (k + 1) % 3]
-    far = jnp.sum(X.faces[jnp.maximum(across, 0)], axis=1) - corners[rows, (k + 1) % 3] - corners[rows, (k + 2) % 3]
+    far = (
+        jnp.sum(X.faces[jnp.maximum(across, 0)], axis=1)
+        - corners[rows, (k + 1) % 3]
+        - corners[rows, (k + 2) % 3]
+    )
     # On a vertex: the fan, each face probed through the vertex after the point's.
     v = corners[rows, jnp.argmax(b, axis=1)]
     fan = X.fan[v]  # (n, W)
@@ -292,7 +322,9 @@ def _hops(pts: MeshPoints, X: Sampled, values, fixed_columns, bound, d_t, c_t, w
     fan_u = jnp.take_along_axis(fv, ((kv + 1) % 3)[..., None], 2)[..., 0]
     first = jnp.arange(W) == 0
     on_edge = ((n_zero == 1) & (across >= 0))[:, None] & first
-    probe = jnp.where((n_zero == 2)[:, None], jnp.where(fan >= 0, fan_u, -1), jnp.where(on_edge, far[:, None], -1))  # (n, W)
+    probe = jnp.where(
+        (n_zero == 2)[:, None], jnp.where(fan >= 0, fan_u, -1), jnp.where(on_edge, far[:, None], -1)
+    )  # (n, W)
     probe_face = jnp.where((n_zero == 2)[:, None], fan, jnp.where(first, across[:, None], -1))
     u = jnp.maximum(probe, 0)
     du = values[u]  # (n, W, n): from u to every point
@@ -300,7 +332,9 @@ def _hops(pts: MeshPoints, X: Sampled, values, fixed_columns, bound, d_t, c_t, w
     # The slopes towards the probes, against a bound of their rounding: distances ≤ the
     # diameter, columns ≤ their largest value.
     here = sum_last(d_t * wres_p) + sum_last(c_t * wres_c)
-    slope = 2.0 * (sum_last(du * wres_p[:, None, :]) + sum_last(cu * wres_c[:, None, :]) - here[:, None])
+    slope = 2.0 * (
+        sum_last(du * wres_p[:, None, :]) + sum_last(cu * wres_c[:, None, :]) - here[:, None]
+    )
     scale = 4.0 * bound * (sum_last(jnp.abs(wres_p)) + sum_last(jnp.abs(wres_c)))[:, None]
     xy = jnp.sum(b[:, :, None] * X.vertices[corners], axis=1)  # (n, 2)
     length = jnp.sqrt(jnp.sum((X.vertices[u] - xy[:, None, :]) ** 2, axis=-1))

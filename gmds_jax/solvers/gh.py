@@ -24,7 +24,20 @@ from ..problems import Sampled
 from .embedding import Field, MeshPoints, at_points, field, place_at_vertices, sweep, with_field
 from .init import best_discrete_maps, descriptors, init_method
 
-__all__ = ["GMDSOptions", "GHSolution", "Parts", "solve_gh", "distortions", "mean_distortion", "correspondence_tables", "fuzzy_terms", "membership_terms", "interpolate", "keep_better", "levels_for"]
+__all__ = [
+    "GMDSOptions",
+    "GHSolution",
+    "Parts",
+    "solve_gh",
+    "distortions",
+    "mean_distortion",
+    "correspondence_tables",
+    "fuzzy_terms",
+    "membership_terms",
+    "interpolate",
+    "keep_better",
+    "levels_for",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +101,9 @@ class GMDSOptions:
         check_loss(self.loss, self.p, self.eps)
         if self.init_points < 3:
             raise ValueError(f"need init_points >= 3, got {self.init_points}")
-        method = init_method(self.init, self.init_points, self.candidates)  # raises on an unknown name
+        method = init_method(
+            self.init, self.init_points, self.candidates
+        )  # raises on an unknown name
         if method in ("exhaustive", "both") and self.candidates**self.init_points > 2_000_000:
             raise ValueError(
                 f"init={self.init!r} searches candidates**init_points = {self.candidates**self.init_points} maps (at most 2e6); "
@@ -135,8 +150,26 @@ def levels_for(n: int, n0: int) -> tuple[int, ...]:
 
 
 def _prefix(X: Sampled, n: int) -> Sampled:
-    fields = lambda x: (x.samples, x.to_samples, x.measure, x.ball_distances, x.ball_area, x.ball_moment)  # noqa: E731
-    return eqx.tree_at(fields, X, (X.samples[:n], X.to_samples[:, :n], X.measure[:n], X.ball_distances[:n], X.ball_area[:n], X.ball_moment[:n]))
+    fields = lambda x: (
+        x.samples,
+        x.to_samples,
+        x.measure,
+        x.ball_distances,
+        x.ball_area,
+        x.ball_moment,
+    )  # noqa: E731
+    return eqx.tree_at(
+        fields,
+        X,
+        (
+            X.samples[:n],
+            X.to_samples[:, :n],
+            X.measure[:n],
+            X.ball_distances[:n],
+            X.ball_area[:n],
+            X.ball_moment[:n],
+        ),
+    )
 
 
 def _residuals(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field):
@@ -158,7 +191,12 @@ def _image_distances(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoint
     d_A(s_i, g(q_k)) (n, m) and d_B(q_k, f(s_i)) (m, n)."""
     f = f if isinstance(f, Field) else with_field(B, f)
     g = g if isinstance(g, Field) else with_field(A, g)
-    return at_points(f.values, B, f.points), at_points(g.values, A, g.points), g.values[A.samples], f.values[B.samples]
+    return (
+        at_points(f.values, B, f.points),
+        at_points(g.values, A, g.points),
+        g.values[A.samples],
+        f.values[B.samples],
+    )
 
 
 def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
@@ -168,7 +206,11 @@ def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
     def total(r, w):
         return jnp.sum(w * rho(r, loss, p=p, eps=eps))
 
-    return 0.5 * total(r_f, jnp.outer(mu, mu)) + 0.5 * total(r_g, jnp.outer(nu, nu)) + total(r_m, jnp.outer(mu, nu))
+    return (
+        0.5 * total(r_f, jnp.outer(mu, mu))
+        + 0.5 * total(r_g, jnp.outer(nu, nu))
+        + total(r_m, jnp.outer(mu, nu))
+    )
 
 
 def _max_distortion(r_f, r_g, r_m, outs=()):
@@ -182,7 +224,15 @@ def keep_better(best, candidate):
     return jax.tree.map(lambda new, old: jnp.where(better, new, old), candidate, best)
 
 
-def distortions(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, loss: str = "l2", p: float = 2.0, eps: float = 1.0):
+def distortions(
+    A: Sampled,
+    B: Sampled,
+    f: MeshPoints,
+    g: MeshPoints,
+    loss: str = "l2",
+    p: float = 2.0,
+    eps: float = 1.0,
+):
     """(dis f, dis g, dis(f, g), stress) of the maps, with interpolated distances (eq. 38, 40)."""
     r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
     stress = _stress(r_f, r_g, r_m, A.measure, B.measure, loss, p, eps)
@@ -239,7 +289,9 @@ def interpolate(values, X: Sampled, pts: MeshPoints):
     return jnp.sum(pts.bary * values[X.faces[pts.faces]], axis=1)
 
 
-def fuzzy_terms(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field, parts: Parts | None):
+def fuzzy_terms(
+    A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field, parts: Parts | None
+):
     """The terms of eq. 19/43 (the plain residuals of eq. 38 when ``parts`` is None):
     membership-weighted residuals (r_f, r_g, r_m) and the out-of-part terms
     D m_a (1 − m_b(f)) (n,) and D m_b (1 − m_a(g)) (m,) (empty without parts); and d_S(s, g)."""
@@ -256,7 +308,10 @@ def membership_terms(residuals, A: Sampled, B: Sampled, f: MeshPoints, g: MeshPo
     r_f, r_g, r_m = residuals
     ma, mb = parts.m_a, parts.m_b
     weighted = (ma[:, None] * ma * r_f, mb[:, None] * mb * r_g, ma[:, None] * mb * r_m)
-    outs = (parts.D * ma * (1 - interpolate(parts.field_b, B, f)), parts.D * mb * (1 - interpolate(parts.field_a, A, g)))
+    outs = (
+        parts.D * ma * (1 - interpolate(parts.field_b, B, f)),
+        parts.D * mb * (1 - interpolate(parts.field_a, A, g)),
+    )
     return weighted, outs
 
 
@@ -281,7 +336,15 @@ def _score(A, B, f, g, opts: GMDSOptions, parts: Parts | None = None):
     return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts, outs)
 
 
-def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOptions, rounds: int, parts: Parts | None = None):
+def _irls(
+    A: Sampled,
+    B: Sampled,
+    f: MeshPoints,
+    g: MeshPoints,
+    opts: GMDSOptions,
+    rounds: int,
+    parts: Parts | None = None,
+):
     """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B;
     returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round).
 
@@ -294,7 +357,9 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
     eye_m = 1 - jnp.eye(nu.shape[0], dtype=DA.dtype)
     # The terms that stay fixed while a map moves, as per-vertex columns: distances to the
     # other map's domain (the samples, for the mixed term) and, with parts, the membership field.
-    fields_a, fields_b = ((), ()) if parts is None else ((parts.field_a[:, None],), (parts.field_b[:, None],))
+    fields_a, fields_b = (
+        ((), ()) if parts is None else ((parts.field_a[:, None],), (parts.field_b[:, None],))
+    )
     columns_a = jnp.concatenate([A.to_samples, *fields_a], 1)
     columns_b = jnp.concatenate([B.to_samples, *fields_b], 1)
     bound = jnp.maximum(jnp.maximum(A.diameter, B.diameter), 1.0)  # distances, and memberships ≤ 1
@@ -302,7 +367,9 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
     def one_round(r, state):
         f, g, best = state
         (r_f, r_g, r_m), outs, d_a_g = fuzzy_terms(A, B, f, g, parts)
-        best = keep_better(best, (f.points, g.points, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs)))
+        best = keep_better(
+            best, (f.points, g.points, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs))
+        )
         # One scale for all term families keeps their relative weights (L_p, L∞).
         scale = _max_distortion(r_f, r_g, r_m, outs)
         p = schedule[r] if opts.loss == "linf" else opts.p
@@ -318,16 +385,44 @@ def _irls(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, opts: GMDSOption
             # Weighted residuals m_i m_j r_ij: the least-squares weight of r_ij is (m_i m_j)² w;
             # D m (1 − b·field) is a column of target 1 on the interpolated membership field.
             m_a, m_b = parts.m_a, parts.m_b
-            w_f, w_g, w_m = w_f * jnp.outer(m_a, m_a) ** 2, w_g * jnp.outer(m_b, m_b) ** 2, w_m * jnp.outer(m_a, m_b) ** 2
-            f_extra = (jnp.ones_like(mu)[:, None], (_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None])
-            g_extra = (jnp.ones_like(nu)[:, None], (_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None])
-        f = sweep(f, B, columns_b, jnp.concatenate([DA, d_a_g, *f_extra[:1]], 1), jnp.concatenate([w_f, w_m, *f_extra[1:]], 1), opts.sweeps, bound)
+            w_f, w_g, w_m = (
+                w_f * jnp.outer(m_a, m_a) ** 2,
+                w_g * jnp.outer(m_b, m_b) ** 2,
+                w_m * jnp.outer(m_a, m_b) ** 2,
+            )
+            f_extra = (
+                jnp.ones_like(mu)[:, None],
+                (_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None],
+            )
+            g_extra = (
+                jnp.ones_like(nu)[:, None],
+                (_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None],
+            )
+        f = sweep(
+            f,
+            B,
+            columns_b,
+            jnp.concatenate([DA, d_a_g, *f_extra[:1]], 1),
+            jnp.concatenate([w_f, w_m, *f_extra[1:]], 1),
+            opts.sweeps,
+            bound,
+        )
         d_b_f = f.values[B.samples]
-        g = sweep(g, A, columns_a, jnp.concatenate([DB, d_b_f, *g_extra[:1]], 1), jnp.concatenate([w_g, w_m.T, *g_extra[1:]], 1), opts.sweeps, bound)
+        g = sweep(
+            g,
+            A,
+            columns_a,
+            jnp.concatenate([DB, d_b_f, *g_extra[:1]], 1),
+            jnp.concatenate([w_g, w_m.T, *g_extra[1:]], 1),
+            opts.sweeps,
+            bound,
+        )
         return f, g, best
 
     start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
-    f, g, best = jax.lax.fori_loop(0, rounds, one_round, (with_field(B, f), with_field(A, g), start))
+    f, g, best = jax.lax.fori_loop(
+        0, rounds, one_round, (with_field(B, f), with_field(A, g), start)
+    )
     return keep_better(best, (f.points, g.points, _score(A, B, f, g, opts, parts)))
 
 
@@ -340,17 +435,27 @@ def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> Mesh
     to_old = field(B, pts)  # (V, n_old)
     want = A.to_samples[A.samples[n_old:n_new], :n_old]  # (n_add, n_old)
     mu = A.measure[:n_old] if m is None else A.measure[:n_old] * m[:n_old] ** 2
-    cost = ((to_old**2) @ mu)[:, None] - 2.0 * to_old @ (mu * want).T  # (V, n_add), up to a constant per column
+    cost = ((to_old**2) @ mu)[:, None] - 2.0 * to_old @ (
+        mu * want
+    ).T  # (V, n_add), up to a constant per column
     cost = jnp.where(B.valid[:, None], cost, jnp.inf)
     new = place_at_vertices(B, jnp.argmin(cost, axis=0).astype(jnp.int32))
-    return MeshPoints(jnp.concatenate([pts.faces, new.faces]), jnp.concatenate([pts.bary, new.bary]))
+    return MeshPoints(
+        jnp.concatenate([pts.faces, new.faces]), jnp.concatenate([pts.bary, new.bary])
+    )
 
 
 def _prefix_parts(parts: Parts | None, n: int) -> Parts | None:
-    return None if parts is None else eqx.tree_at(lambda x: (x.m_a, x.m_b), parts, (parts.m_a[:n], parts.m_b[:n]))
+    return (
+        None
+        if parts is None
+        else eqx.tree_at(lambda x: (x.m_a, x.m_b), parts, (parts.m_a[:n], parts.m_b[:n]))
+    )
 
 
-def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: Parts | None = None) -> GHSolution:
+def solve_gh(
+    A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: Parts | None = None
+) -> GHSolution:
     """Minimum-distortion maps f: A → B and g: B → A (eq. 38-40); pure, jit/vmap-able.
 
     With ``parts`` (fixed fuzzy parts), the maps minimise the fuzzy distortion of eq. 43
@@ -367,21 +472,43 @@ def solve_gh(A: Sampled, B: Sampled, opts: GMDSOptions = GMDSOptions(), parts: P
     if parts is not None:
         part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)
         part_ba = (parts.m_b, parts.m_a, parts.D, parts.field_b, parts.field_a)
-    h_a, h_b = descriptors(A, B, opts.descriptor_radius, opts.descriptor_bins, (None, None) if parts is None else (parts.field_a, parts.field_b))
-    f_vertices, _ = best_discrete_maps(A, B, *search, n_maps=n_hyp, parts=part_ab, hists=(h_a, h_b), method=opts.init)
-    g_vertices, _ = best_discrete_maps(B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init)
+    h_a, h_b = descriptors(
+        A,
+        B,
+        opts.descriptor_radius,
+        opts.descriptor_bins,
+        (None, None) if parts is None else (parts.field_a, parts.field_b),
+    )
+    f_vertices, _ = best_discrete_maps(
+        A, B, *search, n_maps=n_hyp, parts=part_ab, hists=(h_a, h_b), method=opts.init
+    )
+    g_vertices, _ = best_discrete_maps(
+        B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init
+    )
 
     def level(n, f, g, first):
         a, b = _prefix(A, n), _prefix(B, n)
         if not first:
             m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
             f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
-        return _irls(a, b, f, g, opts, opts.rounds if n == sizes[-1] else opts.coarse_rounds, _prefix_parts(parts, n))
+        return _irls(
+            a,
+            b,
+            f,
+            g,
+            opts,
+            opts.rounds if n == sizes[-1] else opts.coarse_rounds,
+            _prefix_parts(parts, n),
+        )
 
     # Every initial map goes through the first ``hypothesis_levels`` coarse levels (the only
     # level if there is one); the best continues alone up to full resolution.
     n_coarse = max(len(sizes) - 1, 1)
-    n_parallel = n_coarse if opts.hypothesis_levels is None else max(1, min(opts.hypothesis_levels, n_coarse))
+    n_parallel = (
+        n_coarse
+        if opts.hypothesis_levels is None
+        else max(1, min(opts.hypothesis_levels, n_coarse))
+    )
 
     def coarse(fv, gv):
         f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None

@@ -40,7 +40,9 @@ def histograms(X: Sampled, distances, radius, bins: int, vertex_weights=None):
     n_rows, width = d.shape[0], bins + 2  # bins ≥ ``bins`` take the zero weights
     index = (jnp.arange(n_rows)[:, None] * width + lower.astype(jnp.int32)).ravel()
     size = n_rows * width
-    hist = jax.ops.segment_sum((w * (1.0 - frac)).ravel(), index, size) + jax.ops.segment_sum((w * frac).ravel(), index + 1, size)
+    hist = jax.ops.segment_sum((w * (1.0 - frac)).ravel(), index, size) + jax.ops.segment_sum(
+        (w * frac).ravel(), index + 1, size
+    )
     hist = hist.reshape(n_rows, width)
     return hist[:, :bins]
 
@@ -149,7 +151,9 @@ def _partial_distortions(DA, DC, single, corr):
     defined = corr >= 0
     c = jnp.maximum(corr, 0)
     points = jnp.arange(n0)
-    d = DC[points[None, :, None], c[:, :, None], points[None, None, :], c[:, None, :]]  # (E, n0, n0)
+    d = DC[
+        points[None, :, None], c[:, :, None], points[None, None, :], c[:, None, :]
+    ]  # (E, n0, n0)
     terms = jnp.where(defined[:, :, None] & defined[:, None, :], jnp.abs(DA - d), 0.0)
     out = jnp.max(terms, axis=(1, 2))
     if single is not None:
@@ -180,7 +184,12 @@ def _merge(corr, dis, DA, DC, single):
         alive = alive.at[t].set(False).at[partner].set(alive[partner] & ~merged)
         return alive, out, out_dis, n_out + merged.astype(jnp.int32)
 
-    init = (jnp.isfinite(dis), jnp.full((E // 2, n0), -1, corr.dtype), jnp.full((E // 2,), jnp.inf, dis.dtype), jnp.int32(0))
+    init = (
+        jnp.isfinite(dis),
+        jnp.full((E // 2, n0), -1, corr.dtype),
+        jnp.full((E // 2,), jnp.inf, dis.dtype),
+        jnp.int32(0),
+    )
     _, out, out_dis, _ = jax.lax.fori_loop(0, E, step, init)
     return out, out_dis
 
@@ -199,7 +208,12 @@ def _greedy(DA, DC, single, max_size: int = 16):
     best = jnp.argmin(table.reshape(len(pairs), -1), axis=1)
     corr = jnp.full((len(pairs), n0), -1, jnp.int32)
     rows = np.arange(len(pairs))
-    corr = corr.at[rows, i].set((best // k).astype(jnp.int32)).at[rows, j].set((best % k).astype(jnp.int32))
+    corr = (
+        corr.at[rows, i]
+        .set((best // k).astype(jnp.int32))
+        .at[rows, j]
+        .set((best % k).astype(jnp.int32))
+    )
     dis = jnp.min(table.reshape(len(pairs), -1), axis=1)
     size = 2
     while 2 * size <= min(n0, max_size) and corr.shape[0] >= 2:
@@ -218,7 +232,9 @@ def _complete(corr, cand, DA, DB, weights, out_b):
     defined = corr >= 0
     pi = jnp.where(defined, cand[jnp.arange(n0)[None, :], jnp.maximum(corr, 0)], 0)  # (E, n0)
     # cost[e, j, q] = max over defined i of w_ij |d_A(s_i, s_j) − d_B(q_pi_i, q)|
-    gap = weights[None, :, :, None] * jnp.abs(DA[None, :, :, None] - DB[pi][:, :, None, :])  # (E, i, j, M)
+    gap = weights[None, :, :, None] * jnp.abs(
+        DA[None, :, :, None] - DB[pi][:, :, None, :]
+    )  # (E, i, j, M)
     cost = jnp.max(jnp.where(defined[:, :, None, None], gap, 0.0), axis=1)  # (E, j, M)
     if out_b is not None:
         cost = jnp.maximum(cost, out_b)
@@ -229,7 +245,9 @@ def _map_distortions(DA, DB, maps, weights, out_b):
     """(E,) distortions of full maps ``maps`` (E, n0) (indices into B's samples)."""
     dis = jnp.max(weights * jnp.abs(DA - DB[maps[:, :, None], maps[:, None, :]]), axis=(1, 2))
     if out_b is not None:
-        dis = jnp.maximum(dis, jnp.max(jnp.take_along_axis(out_b[None], maps[:, :, None], axis=2)[..., 0], axis=1))
+        dis = jnp.maximum(
+            dis, jnp.max(jnp.take_along_axis(out_b[None], maps[:, :, None], axis=2)[..., 0], axis=1)
+        )
     return dis
 
 
@@ -247,7 +265,19 @@ def init_method(method: str, n0: int, k: int) -> str:
     return method
 
 
-def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction: float, bins: int, n_top: int = 256, n_maps: int = 2, parts=None, hists=None, method: str = "exhaustive"):
+def best_discrete_maps(
+    A: Sampled,
+    B: Sampled,
+    n0: int,
+    k: int,
+    radius_fraction: float,
+    bins: int,
+    n_top: int = 256,
+    n_maps: int = 2,
+    parts=None,
+    hists=None,
+    method: str = "exhaustive",
+):
     """Minimum-distortion maps of A's first n0 samples into B's samples on F_init.
 
     ``method``: "exhaustive" (the global minimum over all K^n0 maps, vmapped), "greedy"
@@ -263,7 +293,9 @@ def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction:
     ``hists``: the pair's ``descriptors`` (A's, B's), if already computed.
     """
     if hists is None:
-        hists = descriptors(A, B, radius_fraction, bins, (None, None) if parts is None else parts[3:])
+        hists = descriptors(
+            A, B, radius_fraction, bins, (None, None) if parts is None else parts[3:]
+        )
     cand = candidates(hists[0][:n0], hists[1], k)  # (n0, k)
     DA = A.sample_geodesics()[:n0, :n0]
     DB = B.sample_geodesics()
@@ -273,7 +305,8 @@ def best_discrete_maps(A: Sampled, B: Sampled, n0: int, k: int, radius_fraction:
     # Weighted terms m_i m_j |d_A − d_B| = |m_i m_j d_A − m_i m_j d_B|: scale both matrices.
     DA_w, DC_w = weights * DA, weights[:, None, :, None] * DC
     single = out_b = None
-    if parts is not None:  # out-of-part terms D m_i (1 − m_b(q)) over B's samples (n0, M), and at the candidates (n0, k)
+    # out-of-part terms D m_i (1 − m_b(q)) over B's samples (n0, M), and at the candidates (n0, k)
+    if parts is not None:
         out_b = parts[2] * m_a[:, None] * (1 - parts[1][None, :])
         single = jnp.take_along_axis(out_b, cand, axis=1)
     method = init_method(method, n0, k)

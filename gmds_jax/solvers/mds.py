@@ -74,14 +74,18 @@ def rigid_hausdorff(X, Y, n_angles: int = 72, n_refine: int = 40):
     zeros = jnp.zeros_like(angles)
 
     def scan(flip):
-        return jax.vmap(lambda a: hausdorff(_moved(X, jnp.stack([a, 0.0 * a, 0.0 * a]), flip), Y))(angles)
+        return jax.vmap(lambda a: hausdorff(_moved(X, jnp.stack([a, 0.0 * a, 0.0 * a]), flip), Y))(
+            angles
+        )
 
     h = jnp.stack([scan(1.0), scan(-1.0)])  # (2, n_angles)
     k = jnp.argmin(h)
     flip = jnp.where(k // n_angles == 0, 1.0, -1.0).astype(X.dtype)
     params = jnp.stack([angles[k % n_angles], zeros[0], zeros[0]])
     scale = jnp.max(jnp.abs(Y)) + jnp.finfo(X.dtype).tiny
-    steps0 = jnp.array([2 * jnp.pi / n_angles, 0.05, 0.05], X.dtype) * jnp.array([1.0, scale, scale], X.dtype)
+    steps0 = jnp.array([2 * jnp.pi / n_angles, 0.05, 0.05], X.dtype) * jnp.array(
+        [1.0, scale, scale], X.dtype
+    )
     moves = jnp.concatenate([jnp.eye(3, dtype=X.dtype), -jnp.eye(3, dtype=X.dtype)])
 
     def refine(_, state):  # pattern search: try ± each coordinate, halve the steps on failure

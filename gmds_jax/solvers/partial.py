@@ -25,9 +25,28 @@ from jaxtyping import Array, Float, Int
 
 from ..problems import Sampled, pad_sampled, stack
 from .embedding import MeshPoints, field, place_at_vertices
-from .gh import GMDSOptions, Parts, _irls, _max_distortion, fuzzy_terms, interpolate, keep_better, membership_terms, solve_gh
+from .gh import (
+    GMDSOptions,
+    Parts,
+    _irls,
+    _max_distortion,
+    fuzzy_terms,
+    interpolate,
+    keep_better,
+    membership_terms,
+    solve_gh,
+)
 
-__all__ = ["PartialOptions", "ParetoSolution", "solve_partial", "solve_partial_both", "salukwadze_scores", "fuzzy_distortion", "nearest_sample", "project_partiality"]
+__all__ = [
+    "PartialOptions",
+    "ParetoSolution",
+    "solve_partial",
+    "solve_partial_both",
+    "salukwadze_scores",
+    "fuzzy_distortion",
+    "nearest_sample",
+    "project_partiality",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +95,9 @@ def _parts(m_a, m_b, near_a, near_b, D) -> Parts:
     return Parts(m_a, m_b, m_a[near_a], m_b[near_b], D)
 
 
-def fuzzy_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts, residuals=None):
+def fuzzy_distortion(
+    A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts, residuals=None
+):
     """½ max of the five term families of eq. 19/43 (the fuzzy GH distortion of the maps);
     ``residuals``: the maps' plain residuals (r_f, r_g, r_m), if already computed."""
     if residuals is None:
@@ -111,14 +132,18 @@ def project_partiality(y, weights, floor):
     hi = jnp.min(jnp.where(below, jnp.inf, kinks))  # g(max kink) = Σ weights ≥ floor: finite
     g_lo, g_hi = g(jnp.stack([lo, hi]))
     slope_ok = g_hi > g_lo
-    tau = jnp.where(slope_ok, lo + (floor - g_lo) * (hi - lo) / jnp.where(slope_ok, g_hi - g_lo, 1.0), hi)
+    tau = jnp.where(
+        slope_ok, lo + (floor - g_lo) * (hi - lo) / jnp.where(slope_ok, g_hi - g_lo, 1.0), hi
+    )
     tau = jnp.where(values[0] >= floor, 0.0, jnp.clip(tau, lo, hi))
     m = jnp.clip(y + tau, 0.0, 1.0)
     # Rounding can leave the sum a hair below the floor: step up to the feasible side then.
     return jnp.where(weights @ m >= floor, m, jnp.clip(y + tau + 1e-5, 0.0, 1.0))
 
 
-def _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions):
+def _membership_step(
+    A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions
+):
     """Memberships for eq. 42 with the maps fixed (their plain ``residuals`` given): projected
     descent (in the partiality metric, where the projection onto the box and the partiality
     constraint is a uniform shift) on a smooth L_p max of the terms, with normalised,
@@ -127,10 +152,18 @@ def _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights
     n = m_a.shape[0]
     p = jnp.asarray(popts.membership_p, m_a.dtype)
     mu, nu = A.measure, B.measure
-    family_weights = (jnp.outer(mu, mu), jnp.outer(nu, nu), jnp.outer(mu, nu), mu, nu)  # each sums to 1
+    family_weights = (
+        jnp.outer(mu, mu),
+        jnp.outer(nu, nu),
+        jnp.outer(mu, nu),
+        mu,
+        nu,
+    )  # each sums to 1
 
     def terms(x):
-        weighted, outs = membership_terms(residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D))
+        weighted, outs = membership_terms(
+            residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D)
+        )
         return tuple(jnp.abs(r) for r in weighted) + outs
 
     def exact_max(x):
@@ -139,7 +172,9 @@ def _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights
     def smooth_max(x):
         ts = terms(x)
         # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
-        s = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny))
+        s = jax.lax.stop_gradient(
+            jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny)
+        )
         return s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
 
     decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
@@ -147,7 +182,11 @@ def _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights
     def step(k, carry):
         x, best, best_value = carry
         grad = jax.grad(smooth_max)(x) / weights
-        size = popts.membership_step * decay**k / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
+        size = (
+            popts.membership_step
+            * decay**k
+            / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
+        )
         x = project_partiality(x - size * grad, weights, floor)
         value = exact_max(x)
         better = value < best_value
@@ -174,10 +213,16 @@ def _peel(residuals, weights, lam):
         badness = Ck @ weights
         k = jnp.where(badness[i] >= badness[j], i, j)
         ok = ~done & (used + weights[k] <= lam) & (Ck[i, j] > 0)
-        return keep.at[k].set(jnp.where(ok, 0.0, keep[k])), used + jnp.where(ok, weights[k], 0.0), done | ~ok
+        return (
+            keep.at[k].set(jnp.where(ok, 0.0, keep[k])),
+            used + jnp.where(ok, weights[k], 0.0),
+            done | ~ok,
+        )
 
     keep0 = jnp.ones_like(weights)
-    keep, _, _ = jax.lax.fori_loop(0, weights.shape[0], drop, (keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool)))
+    keep, _, _ = jax.lax.fori_loop(
+        0, weights.shape[0], drop, (keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool))
+    )
     return keep[:n], keep[n:]
 
 
@@ -190,14 +235,24 @@ def _relocate(pts: MeshPoints, X: Sampled, Y: Sampled, m_x, field_y) -> MeshPoin
     want = X.sample_geodesics()  # (n, n)
     to_images = field(Y, pts)  # (V, n)
     w = X.measure * m_x**2
-    cost = ((to_images**2) @ w)[:, None] - 2.0 * to_images @ (w * want).T  # (V, n), up to a constant per column
+    cost = ((to_images**2) @ w)[:, None] - 2.0 * to_images @ (
+        w * want
+    ).T  # (V, n), up to a constant per column
     cost = jnp.where((Y.valid & (field_y >= 0.5))[:, None], cost, jnp.inf)
     target = place_at_vertices(Y, jnp.argmin(cost, axis=0).astype(jnp.int32))
     move = (m_x >= 0.5) & (interpolate(field_y, Y, pts) < 0.5) & jnp.any(jnp.isfinite(cost), axis=0)
-    return MeshPoints(jnp.where(move, target.faces, pts.faces), jnp.where(move[:, None], target.bary, pts.bary))
+    return MeshPoints(
+        jnp.where(move, target.faces, pts.faces), jnp.where(move[:, None], target.bary, pts.bary)
+    )
 
 
-def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptions(), popts: PartialOptions = PartialOptions()) -> ParetoSolution:
+def solve_partial(
+    A: Sampled,
+    B: Sampled,
+    lambdas,
+    opts: GMDSOptions = GMDSOptions(),
+    popts: PartialOptions = PartialOptions(),
+) -> ParetoSolution:
     """Frontier points ε(λ) for the increasing partiality bounds ``lambdas`` (L,) (Algorithm 3).
 
     Each alternation solves the maps for the current memberships twice, warm (relocation and
@@ -212,7 +267,9 @@ def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptio
     n = A.n_samples
     near_a, near_b = nearest_sample(A), nearest_sample(B)
     D = jnp.asarray(popts.crispness, dtype) * jnp.maximum(A.diameter, B.diameter)
-    weights = jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (A.area + B.area)  # partiality (eq. 18)
+    weights = jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (
+        A.area + B.area
+    )  # partiality (eq. 18)
 
     def parts(m_a, m_b):
         return _parts(m_a, m_b, near_a, near_b, D)
@@ -234,9 +291,21 @@ def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptio
             P = parts(m_a, m_b)
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
             # and, after a peeling (new parts) or when there are no maps yet, fresh.
-            fresh_f, fresh_g = jax.lax.cond((k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g))
-            warm_f, warm_g, _ = _irls(A, B, _relocate(f, A, B, m_a, P.field_b), _relocate(g, B, A, m_b, P.field_a), opts, opts.rounds, P)
-            state = keep_better(candidate(fresh_f, fresh_g, m_a, m_b), candidate(warm_f, warm_g, m_a, m_b))
+            fresh_f, fresh_g = jax.lax.cond(
+                (k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g)
+            )
+            warm_f, warm_g, _ = _irls(
+                A,
+                B,
+                _relocate(f, A, B, m_a, P.field_b),
+                _relocate(g, B, A, m_b, P.field_a),
+                opts,
+                opts.rounds,
+                P,
+            )
+            state = keep_better(
+                candidate(fresh_f, fresh_g, m_a, m_b), candidate(warm_f, warm_g, m_a, m_b)
+            )
             best = keep_better(best, state)
             f, g, _, _, residuals, _ = state
             # Alternations take turns: greedy crisp peeling (a discrete restart of the parts) and
@@ -244,14 +313,22 @@ def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptio
             m_a, m_b = jax.lax.cond(
                 k % 2 == 0,
                 lambda: _peel(residuals, weights, lam),
-                lambda: _membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts),
+                lambda: _membership_step(
+                    A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts
+                ),
             )
             eps = fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
             if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on the exact ε
-                crisp = project_partiality((jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor)
+                crisp = project_partiality(
+                    (jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor
+                )
                 eps_crisp = fuzzy_distortion(A, B, f, g, parts(crisp[:n], crisp[n:]), residuals)
                 use = eps_crisp < eps
-                m_a, m_b, eps = jnp.where(use, crisp[:n], m_a), jnp.where(use, crisp[n:], m_b), jnp.minimum(eps, eps_crisp)
+                m_a, m_b, eps = (
+                    jnp.where(use, crisp[:n], m_a),
+                    jnp.where(use, crisp[n:], m_b),
+                    jnp.minimum(eps, eps_crisp),
+                )
             state = (f, g, m_a, m_b, residuals, eps)
             return state, keep_better(best, state)
 
@@ -261,20 +338,38 @@ def solve_partial(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptio
 
     # No maps yet: the first alternation's fresh solve provides them (ε = ∞ loses every test).
     f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
-    start = candidate(f0, g0, jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype))[:-1] + (jnp.asarray(jnp.inf, dtype),)
+    start = candidate(f0, g0, jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype))[:-1] + (
+        jnp.asarray(jnp.inf, dtype),
+    )
     _, (eps, partiality, m_a, m_b, f, g) = jax.lax.scan(frontier_point, start, lambdas)
     return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g)
 
 
-def solve_partial_both(A: Sampled, B: Sampled, lambdas, opts: GMDSOptions = GMDSOptions(), popts: PartialOptions = PartialOptions()) -> ParetoSolution:
+def solve_partial_both(
+    A: Sampled,
+    B: Sampled,
+    lambdas,
+    opts: GMDSOptions = GMDSOptions(),
+    popts: PartialOptions = PartialOptions(),
+) -> ParetoSolution:
     """``solve_partial`` with both role assignments, (A, B) and (B, A), vmapped (the shapes are
     padded to common sizes), and at each λ the better of the two: the alternation is not
     symmetric in its roles, and its local minima differ by up to ~25 % in ε between them.
     The frontier stays non-increasing (a pointwise minimum of two non-increasing ones)."""
-    size = [max(A.vertices.shape[0], B.vertices.shape[0]), max(A.faces.shape[0], B.faces.shape[0]), max(A.fan.shape[1], B.fan.shape[1])]
+    size = [
+        max(A.vertices.shape[0], B.vertices.shape[0]),
+        max(A.faces.shape[0], B.faces.shape[0]),
+        max(A.fan.shape[1], B.fan.shape[1]),
+    ]
     Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
-    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(stack([Ap, Bp]), stack([Bp, Ap]))
+    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(
+        stack([Ap, Bp]), stack([Bp, Ap])
+    )
     ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
-    ba = ParetoSolution(ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f)  # seen from (A, B)
+    ba = ParetoSolution(
+        ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f
+    )  # seen from (A, B)
     take = ba.epsilons < ab.epsilons  # (L,)
-    return jax.tree.map(lambda x, y: jnp.where(take.reshape((-1,) + (1,) * (x.ndim - 1)), y, x), ab, ba)
+    return jax.tree.map(
+        lambda x, y: jnp.where(take.reshape((-1,) + (1,) * (x.ndim - 1)), y, x), ab, ba
+    )
