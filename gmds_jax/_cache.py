@@ -40,6 +40,15 @@ def is_off(setting: str) -> bool:
     return setting.strip().lower() in _OFF
 
 
+def folder_from_env(env: str, kind: str) -> str | None:
+    """The folder an environment variable ``env`` names (``off`` and the like: None), else
+    the per-user ``user_cache_dir(kind)``."""
+    setting = os.environ.get(env, "").strip()
+    if is_off(setting):
+        return None
+    return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir(kind)
+
+
 def default_cache_dir() -> str:
     """The per-user folder used when nothing else is configured."""
     return user_cache_dir("xla")

@@ -8,7 +8,13 @@ import hashlib
 import os
 import tempfile
 
-__all__ = ["atomic_path", "check_output_folder", "check_output_path", "source_digest"]
+__all__ = [
+    "atomic_path",
+    "check_output_folder",
+    "check_output_path",
+    "file_digest",
+    "source_digest",
+]
 
 
 @functools.cache
@@ -21,6 +27,15 @@ def source_digest(root: str) -> str:
             if name.endswith(".py"):
                 with open(os.path.join(folder, name), "rb") as fh:
                     h.update(name.encode() + fh.read())
+    return h.hexdigest()
+
+
+def file_digest(path: str) -> str:
+    """SHA-256 of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
     return h.hexdigest()
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -250,6 +251,12 @@ def _blocks(group: np.ndarray, block_size: int | None) -> np.ndarray:
     return block
 
 
+def _default_block_size(infos: list[dict], n_samples: int) -> int | None:
+    """``auto_block_size`` for shapes of ``infos`` at their padded sizes."""
+    _, padded = _groups(_size_table(infos))
+    return auto_block_size(len(infos), max(padded_bytes(s, n_samples) for s in padded.values()))
+
+
 def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 2.0) -> int | None:
     """Shapes per block so that two blocks of padded shapes (the stacks of the block pair in
     flight) fit in ``memory`` GiB; None (one block) when all of them do."""
@@ -409,11 +416,7 @@ def pairwise_distances(
                 )
             source, infos = shapes, [shapes.info(k) for k in range(len(shapes))]
             if block_size is None:
-                sizes = _size_table(infos)
-                _, padded = _groups(sizes)
-                block_size = auto_block_size(
-                    len(infos), max(padded_bytes(s, n_prepared) for s in padded.values())
-                )
+                block_size = _default_block_size(infos, n_prepared)
         elif block_size is not None and kind != "cf":  # streamed: written to disk as prepared
             import tempfile
 
@@ -431,51 +434,34 @@ def pairwise_distances(
             check_dtypes(*source)
             infos = [info_of(x) for x in source]
             block_size = None  # in memory: one block
-        dtype = np.asarray(source[0].geodesics).dtype
-        return _matrix(
-            source,
-            infos,
-            kind,
-            n_samples,
-            normalize,
-            batch_size,
-            threads,
-            progress,
-            checkpoint,
-            block_size,
-            devices,
-            opts,
-            popts,
-            lambdas,
-            values,
-            dtype,
-        )
+        run = _Run(kind, n_samples, normalize, batch_size, threads, progress, checkpoint)
+        solver = (opts, popts, lambdas, values)
+        return _matrix(source, infos, run, block_size, devices, solver)
     finally:
         if spill is not None:
             shutil.rmtree(spill, ignore_errors=True)
 
 
-def _matrix(
-    source,
-    infos,
-    kind,
-    n_samples,
-    normalize,
-    batch_size,
-    threads,
-    progress,
-    checkpoint,
-    block_size,
-    devices,
-    opts,
-    popts,
-    lambdas,
-    values,
-    dtype,
-):
+class _Run(NamedTuple):
+    """``pairwise_distances``' checked settings that ``_matrix`` passes through unchanged."""
+
+    kind: str
+    n_samples: int
+    normalize: str
+    batch_size: int
+    threads: int
+    progress: bool
+    checkpoint: str | os.PathLike | None
+
+
+def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, solver: tuple):
     """``pairwise_distances`` on checked arguments and a random-access ``source`` of prepared
-    shapes (a list in memory, or a store read block by block)."""
+    shapes (a list in memory, or a store read block by block); ``solver`` = (opts, popts,
+    lambdas, values) of ``_gh_chunk``."""
+    kind, n_samples, normalize, batch_size, threads, progress, checkpoint = run
+    opts, popts, lambdas, values = solver
     K = len(source)
+    dtype = np.asarray(source[0].geodesics).dtype
     if lambdas is not None:
         lambdas = jax.device_put(np.asarray(lambdas, dtype))
     keys = [i["fingerprint"] for i in infos]
@@ -689,13 +675,11 @@ def estimate(
     n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
     infos = [shapes.info(k) for k in range(len(shapes))]
     if block_size is None and kind != "cf":
-        _, padded = _groups(_size_table(infos))
-        block_size = auto_block_size(
-            len(infos), max(padded_bytes(s, n_prepared) for s in padded.values())
-        )
-    width = len(_local_devices(devices))
+        block_size = _default_block_size(infos, n_prepared)
+    local = _local_devices(devices)
+    width = len(local)
     plan = matrix_plan(infos, n_prepared, block_size, batch_size, width)
-    workers = _threads(threads, _local_devices(devices))
+    workers = _threads(threads, local)
     m = min(len(shapes), int(np.ceil(np.sqrt(4 * batch_size * workers * width))) + 1)
     chosen = np.unique(np.linspace(0, len(shapes) - 1, m).round().astype(int))
     sample = [shapes[int(k)] for k in chosen]

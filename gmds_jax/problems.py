@@ -264,33 +264,34 @@ def _to_device(a: np.ndarray) -> jax.Array:
     return jax.device_put(a)
 
 
-def stacked_struct(x: Sampled, n: int, sizes: tuple[int, int, int]) -> Sampled:
-    """The ``jax.ShapeDtypeStruct``s of ``n`` shapes like ``x`` padded to ``sizes`` and
-    stacked (``stack_padded``'s output, for compiling before the stack exists)."""
-    spec = _padding(
-        *(s - t for s, t in zip(sizes, _sizes(x)))
-    )  # any x: only the padded sizes matter
-    fields = {}
+def _stacked_fields(x: Sampled, n: int, sizes: tuple[int, int, int]) -> dict:
+    """{field: (shape, dtype)} of ``n`` shapes like ``x`` padded to ``sizes`` and stacked (any
+    ``x`` of the same sample count: only the padded sizes matter)."""
+    spec = _padding(*(s - t for s, t in zip(sizes, _sizes(x))))
+    out = {}
     for field in dataclasses.fields(x):
         a = np.asarray(getattr(x, field.name))
         widths, _ = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-        fields[field.name] = jax.ShapeDtypeStruct(
-            (n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype
-        )
-    return Sampled(**fields)
+        out[field.name] = ((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
+    return out
+
+
+def stacked_struct(x: Sampled, n: int, sizes: tuple[int, int, int]) -> Sampled:
+    """The ``jax.ShapeDtypeStruct``s of ``n`` shapes like ``x`` padded to ``sizes`` and
+    stacked (``stack_padded``'s output, for compiling before the stack exists)."""
+    fields = _stacked_fields(x, n, sizes)
+    return Sampled(**{name: jax.ShapeDtypeStruct(*sd) for name, sd in fields.items()})
 
 
 def _stack_row(out: dict, k: int, x: Sampled, sizes: tuple[int, int, int], n: int) -> None:
     """Write ``x`` padded to ``sizes`` = (V, F, W) as row ``k`` of the stacked arrays ``out``
-    (allocated for ``n`` rows from the first row written): the values, then only the padding."""
+    (allocated for ``n`` rows when empty): the values, then only the padding."""
     spec = _padding_for(x, *sizes)
+    if not out:
+        out.update({name: _aligned_empty(*sd) for name, sd in _stacked_fields(x, n, sizes).items()})
     for field in dataclasses.fields(x):
         a = np.asarray(getattr(x, field.name))
-        widths, fill = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-        if field.name not in out:
-            out[field.name] = _aligned_empty(
-                (n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype
-            )
+        _, fill = spec.get(field.name, (None, 0))
         row = out[field.name][k, ...]  # a view, also of a scalar field
         inner = tuple(slice(0, d) for d in a.shape)
         row[inner] = a

@@ -44,9 +44,10 @@ import zlib
 
 import numpy as np
 
-from ._cache import is_off, user_cache_dir
-from ._files import atomic_path, source_digest
+from ._cache import folder_from_env
+from ._files import atomic_path, file_digest, source_digest
 from .distances import fingerprint
+from .preprocess.mesh_cache import warning_category
 from .problems import Sampled, sampled
 
 __all__ = [
@@ -71,10 +72,7 @@ def shape_cache_dir(cache=None) -> str | None:
         return None
     if cache is not None and cache is not True:
         return os.path.abspath(os.path.expanduser(os.fspath(cache)))
-    setting = os.environ.get(ENV, "").strip()
-    if is_off(setting):
-        return None
-    return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir("shapes")
+    return folder_from_env(ENV, "shapes")
 
 
 def info_of(x: Sampled) -> dict:
@@ -195,21 +193,6 @@ def _preparation_digest() -> str:
     return h.hexdigest()
 
 
-def _file_digest(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _warning_category(name: str) -> type[Warning]:
-    import builtins
-
-    category = getattr(builtins, name, None)
-    return category if isinstance(category, type) and issubclass(category, Warning) else UserWarning
-
-
 class PreparedShapes(collections.abc.Sequence):
     """The image files ``paths`` as prepared shapes (``Sampled``, numpy arrays), each
     prepared on first use and read back from the cache afterwards.
@@ -266,7 +249,7 @@ class PreparedShapes(collections.abc.Sequence):
 
     def _entry(self, k: int) -> str:
         if k not in self._keys:
-            h = hashlib.sha256(_file_digest(self.paths[k]).encode())
+            h = hashlib.sha256(file_digest(self.paths[k]).encode())
             h.update(
                 repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode()
             )
@@ -304,7 +287,7 @@ class PreparedShapes(collections.abc.Sequence):
             self._warned.add(k)
             for category, message in warned:
                 warnings.warn(
-                    f"{self.paths[k]}: {message}", _warning_category(category), stacklevel=3
+                    f"{self.paths[k]}: {message}", warning_category(category), stacklevel=3
                 )
 
     def info(self, k) -> dict:

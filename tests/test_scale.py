@@ -2,6 +2,7 @@
 several processes give the same matrix as one in-memory, one-device, one-process run."""
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -191,6 +192,21 @@ def _env(**extra):
     return dict(env, **extra)
 
 
+def _matrix_argv(folder, cache, *extra) -> list[str]:
+    """``gmds-jax matrix`` arguments over ``folder`` with the test settings and ``cache``."""
+    return ["matrix", str(folder), *MATRIX_ARGS, "--cache", str(cache), *extra]
+
+
+def _matrix_command(folder, cache, *extra) -> list[str]:
+    """The same, as a command line for a new process."""
+    return [sys.executable, "-m", "gmds_jax", *_matrix_argv(folder, cache, *extra)]
+
+
+def _pairs_solved(stderr: str) -> int:
+    """The total of the last ``pairwise gh`` progress bar a process printed."""
+    return int(re.findall(r"pairwise gh:.*?\| *\d+/(\d+) \[", stderr.replace("\r", "\n"))[-1])
+
+
 @pytest.mark.slow
 def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path):
     D, shapes = reference
@@ -198,10 +214,16 @@ def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path)
     script = textwrap.dedent(
         f"""
         import numpy as np, jax, gmds_jax as gj
+        from gmds_jax import pairwise
         assert len(jax.local_devices()) == 2, jax.local_devices()
+        split, real = [], pairwise._split_chunk
+        pairwise._split_chunk = lambda *a, **k: split.append(1) or real(*a, **k)
         shapes = gj.PreparedShapes({[str(p) for p in shapes.paths]!r}, n_samples=8, cache={shapes.folder!r}, n_vertices=150)
         D = gj.pairwise_distances(shapes, n_samples=8, batch_size=3, threads=1, progress=False)
+        assert split, "no chunk was split over the two devices"
+        n_split = len(split)
         one = gj.pairwise_distances(shapes, n_samples=8, batch_size=3, threads=1, progress=False, devices=1)
+        assert len(split) == n_split  # devices=1: one device, nothing split
         assert np.array_equal(D, one)
         assert np.array_equal(D, np.load({str(tmp_path / "reference.npy")!r}))
         print("equal")
@@ -221,18 +243,7 @@ def test_two_forced_host_devices_give_the_one_device_matrix(reference, tmp_path)
 def test_two_processes_on_localhost_merge_to_the_one_process_matrix(folder, tmp_path):
     cache = tmp_path / "cache"  # cold: both processes fill it at once
     port = _free_port()
-    argv = [
-        sys.executable,
-        "-m",
-        "gmds_jax",
-        "matrix",
-        str(folder),
-        *MATRIX_ARGS,
-        "--cache",
-        str(cache),
-        "--out",
-        str(tmp_path / "D.npy"),
-    ]
+    argv = _matrix_command(folder, cache, "--out", str(tmp_path / "D.npy"))
     procs = [
         subprocess.Popen(
             [
@@ -253,39 +264,18 @@ def test_two_processes_on_localhost_merge_to_the_one_process_matrix(folder, tmp_
     ]
     outputs = [p.communicate(timeout=600) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outputs]
-    assert (
-        main(
-            [
-                "matrix",
-                str(folder),
-                *MATRIX_ARGS,
-                "--cache",
-                str(cache),
-                "--out",
-                str(tmp_path / "one.npy"),
-            ]
-        )
-        == 0
-    )
+    assert main(_matrix_argv(folder, cache, "--out", str(tmp_path / "one.npy"))) == 0
     assert np.array_equal(np.load(tmp_path / "D.npy"), np.load(tmp_path / "one.npy"))
-    assert (
-        "wrote" in outputs[0][0] and "wrote" not in outputs[1][0]
-    )  # the first process writes the outputs
+    # the first process writes the outputs; each solved its own share of the 10 pairs
+    assert "wrote" in outputs[0][0] and "wrote" not in outputs[1][0]
+    shares = [_pairs_solved(err) for _, err in outputs]
+    assert sum(shares) == 10 and min(shares) > 0, shares
 
 
 @pytest.mark.slow
 def test_a_matrix_killed_with_sigkill_resumes_to_the_same_matrix(folder, tmp_path):
     cache = tmp_path / "cache"
-    base = [
-        sys.executable,
-        "-m",
-        "gmds_jax",
-        "matrix",
-        str(folder),
-        *MATRIX_ARGS,
-        "--cache",
-        str(cache),
-    ]
+    base = _matrix_command(folder, cache)
     assert (
         subprocess.run(
             [*base, "--out", str(tmp_path / "plain.npy"), "--no-resume"],

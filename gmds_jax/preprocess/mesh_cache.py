@@ -25,8 +25,8 @@ import warnings
 
 import numpy as np
 
-from .._cache import is_off, user_cache_dir
-from .._files import atomic_path, source_digest
+from .._cache import folder_from_env
+from .._files import atomic_path, file_digest, source_digest
 
 __all__ = ["ENV", "mesh_cache_dir", "cached_mesh"]
 
@@ -35,17 +35,11 @@ ENV = "GMDS_JAX_MESH_CACHE"
 
 def mesh_cache_dir() -> str | None:
     """The folder in use (``ENV``, else the per-user default), or None when off."""
-    setting = os.environ.get(ENV, "").strip()
-    if is_off(setting):
-        return None
-    return os.path.abspath(os.path.expanduser(setting)) if setting else user_cache_dir("meshes")
+    return folder_from_env(ENV, "meshes")
 
 
 def _key(path: str, options: dict) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
+    h = hashlib.sha256(file_digest(path).encode())
     h.update(
         repr(sorted(options.items())).encode()
         + source_digest(os.path.dirname(os.path.abspath(__file__))).encode()
@@ -69,7 +63,7 @@ def cached_mesh(path, options: dict, build):
             vertices, faces = z["vertices"], z["faces"]
             stored = list(zip(z["warning_categories"].tolist(), z["warnings"].tolist()))
         for category, message in stored:
-            warnings.warn(message, _warning_category(category), stacklevel=3)
+            warnings.warn(message, warning_category(category), stacklevel=3)
         return vertices, faces
     except Exception:  # absent, truncated or from another format: mesh (again)
         pass
@@ -103,7 +97,7 @@ def cached_mesh(path, options: dict, build):
     return vertices, faces
 
 
-def _warning_category(name: str) -> type[Warning]:
+def warning_category(name: str) -> type[Warning]:
     """A built-in warning class by name (others, e.g. PIL's, come back as UserWarning)."""
     category = getattr(builtins, name, None)
     return category if isinstance(category, type) and issubclass(category, Warning) else UserWarning
