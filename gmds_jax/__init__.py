@@ -4,17 +4,21 @@ Bronstein, Bronstein, Bruckstein & Kimmel, "Analysis of Two-Dimensional Non-Rigi
 IJCV 2008: inner geodesics, generalized MDS, Gromov-Hausdorff and partial similarity.
 """
 
-from . import datasets, metrics
+from . import datasets, losses, metrics
 from ._cache import configure_compilation_cache
 from ._memory import release_freed_arrays
 from .distances import (
+    ConvergenceWarning,
     GHResult,
     ParetoResult,
     canonical_form,
     canonical_forms_distance,
+    evaluate_pair,
     gromov_hausdorff,
     partial_similarity,
     smooth_distance,
+    solve_pair,
+    solve_partial,
 )
 from .geometry import (
     DEFAULT_METHOD,
@@ -25,9 +29,10 @@ from .geometry import (
     voronoi_areas,
     voronoi_cells,
 )
+from .geometry.deform import Deformable
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
-from .problems import Sampled, sampled
+from .problems import Sampled, pad_sampled, sampled, stack
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
@@ -54,7 +59,14 @@ __all__ = [
     "Sampled",
     "sampled",
     "PreparedShapes",
+    "pad_sampled",
+    "stack",
     "GMDSOptions",
+    "solve_pair",
+    "solve_partial",
+    "evaluate_pair",
+    "ConvergenceWarning",
+    "Deformable",
     "GHResult",
     "gromov_hausdorff",
     "gh_lower_bound",
@@ -66,5 +78,6 @@ __all__ = [
     "partial_similarity",
     "pairwise_distances",
     "datasets",
+    "losses",
     "metrics",
 ]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["sum_last", "max_last", "total"]
+__all__ = ["sum_last", "max_last", "total", "safe_norm"]
 
 _CHUNK = 32
 
@@ -48,3 +48,11 @@ def total(x):
     """Sum of all elements (rows first, then the row sums)."""
     x = jnp.reshape(x, (-1, x.shape[-1])) if x.ndim > 1 else x[None]
     return sum_last(sum_last(x))
+
+
+def safe_norm(x, axis: int = -1):
+    """Euclidean norm over ``axis`` with a zero (not NaN) gradient where the norm is 0:
+    ``jnp.linalg.norm(x - x)`` differentiates to 0/0."""
+    squared = jnp.sum(x * x, axis=axis)
+    positive = squared > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)

@@ -10,34 +10,30 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import warnings
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from ._checks import finite_number, positive_int
 from ._jit import jit
 from .geometry.mesh import Shape
-from .losses import check_loss
+from .losses import Loss, check_loss
+from .objective import correspondence_tables, distortions, mean_distortion
 from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
 from .solvers.bounds import gh_lower_bound
 from .solvers.embedding import MeshPoints, points_xy
-from .solvers.gh import (
-    GHSolution,
-    GMDSOptions,
-    correspondence_tables,
-    distortions,
-    mean_distortion,
-    solve_gh,
-)
+from .solvers.gh import GHSolution, GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 
 __all__ = [
     "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
     "canonical_form", "smooth_distance", "gmds_options", "partial_options", "DEFAULT_LAMBDAS",
+    "solve_pair", "solve_partial", "evaluate_pair", "check_converged", "ConvergenceWarning",
 ]  # fmt: skip
 
 #: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
@@ -98,6 +94,15 @@ class GHResult(_PairMaps):
       points_b: (M, 2) samples on b; g_points: (M, 2) their images on a.
       samples_a, samples_b: vertex indices of the samples.
       f_triangles (N,), f_barycentric (N, 3): the images on b's mesh; g_* likewise on a.
+      converged: () True when the last IRLS round lowered the objective by less than the
+        options' ``tol`` (relative); False when the rounds cap cut the descent short.
+      iterations: () IRLS rounds run over all multiresolution levels.
+      stats: (levels, rounds + 1) the minimised objective (max distortion for L∞, else the
+        stress) of the best maps after 0, 1, ... rounds of each level; NaN where not run.
+
+    The distance fields are differentiable in the shapes' arrays (``jax.grad``; a
+    subgradient for the maxima): the maps are solved with the inputs held constant and the
+    distortions evaluated at them (the envelope theorem).
     """
 
     distance: Float[Array, ""]
@@ -107,6 +112,9 @@ class GHResult(_PairMaps):
     stress: Float[Array, ""]
     lp_distance: Float[Array, ""]
     lower_bound: Float[Array, ""]
+    converged: Bool[Array, ""]
+    iterations: Int[Array, ""]
+    stats: Float[Array, "levels rounds"]
 
 
 _MIRRORED_PAIRS = (
@@ -118,12 +126,16 @@ _MIRRORED = {**dict(_MIRRORED_PAIRS), **{b: a for a, b in _MIRRORED_PAIRS}}
 
 
 def gmds_options(
-    loss: str = "linf", *, p: float | None = None, eps: float | None = None, **kwargs
+    loss: str | Loss = "linf", *, p: float | None = None, eps: float | None = None, **kwargs
 ) -> GMDSOptions:
-    """Validated ``GMDSOptions`` (see its docstring for the fields)."""
+    """Validated ``GMDSOptions`` (see its docstring for the fields); ``loss`` a name (with
+    its ``p`` / ``eps``) or a ``gmds_jax.losses.Loss``."""
     p = None if p is None else finite_number(p, "p")
     eps = None if eps is None else finite_number(eps, "eps")
-    check_loss(loss, p, eps)
+    if isinstance(loss, Loss):
+        p = getattr(loss, "p", p)
+    else:
+        check_loss(loss, p, eps)
     defaults = {f.name: f.default for f in dataclasses.fields(GMDSOptions)}
     unknown = set(kwargs) - set(defaults)
     if unknown:
@@ -144,7 +156,9 @@ def check_dtypes(*shapes) -> None:
         )
 
 
-def _prepare(x, n_samples: int, scale: float | None = None) -> Sampled:
+def prepared_shape(x, n_samples: int, scale: float | None = None) -> Sampled:
+    """``x`` as a checked ``Sampled`` shape with ``n_samples`` samples: a ``Shape`` is
+    prepared (``sampled``), a ``Sampled`` one checked; anything else is a ``TypeError``."""
     n_samples = positive_int(n_samples, "n_samples", 3)
     if isinstance(x, Sampled):
         if x.n_samples != n_samples:
@@ -184,20 +198,79 @@ def fingerprint(x: Sampled) -> str:
     return h.hexdigest()
 
 
-@jit(static_argnames=("opts",), exported=True)
-def _solve_fields(A: Sampled, B: Sampled, opts: GMDSOptions) -> dict:
-    sol: GHSolution = solve_gh(A, B, opts)
-    lower_bound = gh_lower_bound(*correspondence_tables(A, B, sol.f, sol.g))
-    return dict(
-        distance=sol.distance, dis_f=sol.dis_f, dis_g=sol.dis_g, dis_fg=sol.dis_fg, stress=sol.stress,
-        lp_distance=mean_distortion(A, B, sol.f, sol.g, opts.p), lower_bound=lower_bound,
-        **_pair_maps(A, B, sol.f, sol.g),
+def solve_pair(A: Sampled, B: Sampled, options: GMDSOptions = GMDSOptions()) -> GHResult:
+    """Gromov-Hausdorff maps and distance of two prepared shapes (eq. 38-40): pure and
+    traceable (``jax.jit``, ``jax.vmap`` over ``stack``-ed shapes, ``jax.grad``).
+
+    Args:
+      A, B: ``Sampled`` shapes (``gmds_jax.sampled``) with the same number of samples and
+        dtype; any padding (``pad_sampled``, ``stack``) gives the same result.
+      options: ``GMDSOptions`` (static: no arrays; ``jax.vmap(..., in_axes=(0, 0, None))``).
+
+    Returns a ``GHResult`` (arrays, no host values).  The pair is solved in the order given:
+    ``gromov_hausdorff`` orders pairs canonically so that d(a, b) == d(b, a) exactly, and
+    ``solve_pair(B, A)`` may differ from ``solve_pair(A, B)`` by the solver's tolerance.
+    Gradients: the maps are solved with ``A``, ``B`` held constant and every distortion is
+    evaluated at them from the live inputs, so ``jax.grad`` of ``.distance`` (a subgradient:
+    the active term's derivative) or ``.stress`` is the envelope-theorem derivative; no solver
+    iteration is differentiated.
+    """
+    sol: GHSolution = solve_gh(*jax.lax.stop_gradient((A, B)), options)
+    return _evaluated(A, B, sol.f, sol.g, options, sol.converged, sol.iterations, sol.stats)
+
+
+def evaluate_pair(
+    A: Sampled, B: Sampled, result: GHResult, options: GMDSOptions = GMDSOptions()
+) -> GHResult:
+    """The ``GHResult`` of ``result``'s maps (its triangles and barycentric coordinates) between
+    ``A`` and ``B`` (e.g. moved by ``Deformable``), nothing re-solved: distortions and
+    stress as differentiable functions of the shapes at a fixed correspondence.  Pure."""
+    f = MeshPoints(result.f_triangles, result.f_barycentric)
+    g = MeshPoints(result.g_triangles, result.g_barycentric)
+    return _evaluated(A, B, f, g, options, result.converged, result.iterations, result.stats)
+
+
+def _evaluated(A, B, f, g, options, converged, iterations, stats) -> GHResult:
+    dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
+    return GHResult(
+        distance=0.5 * jnp.maximum(jnp.maximum(dis_f, dis_g), dis_fg),
+        dis_f=dis_f, dis_g=dis_g, dis_fg=dis_fg, stress=stress,
+        lp_distance=mean_distortion(A, B, f, g, options.p),
+        lower_bound=gh_lower_bound(*correspondence_tables(A, B, f, g)),
+        converged=converged, iterations=iterations, stats=stats, **_pair_maps(A, B, f, g),
     )  # fmt: skip
 
 
+def _fields(result: eqx.Module) -> dict:
+    return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+
+
+@jit(static_argnames=("opts",), exported=True)
+def _solve_fields(A: Sampled, B: Sampled, opts: GMDSOptions) -> dict:
+    return _fields(solve_pair(A, B, opts))  # a dict of arrays can be exported
+
+
 def _solve_result(A: Sampled, B: Sampled, opts: GMDSOptions) -> GHResult:
-    """``GHResult`` of the pair (the jitted solve returns its fields: a dict can be exported)."""
+    """``GHResult`` of the pair, from the jitted (and exported) solve."""
     return GHResult(**_solve_fields(A, B, opts))
+
+
+class ConvergenceWarning(RuntimeWarning):
+    """A solve stopped at its rounds cap while still improving (``result.converged`` False)."""
+
+
+def check_converged(result, throw: bool, what: str) -> None:
+    """Warn (``ConvergenceWarning``), or raise ``RuntimeError`` with ``throw``, when ``result``
+    (a ``GHResult`` or ``ParetoResult``) says that its solver hit its cap."""
+    if bool(np.all(np.asarray(result.converged))):
+        return
+    message = (
+        f"{what}: the solve hit its rounds cap while still improving (its last round lowered "
+        "the objective by more than tol); more rounds=... may give a lower distance"
+    )
+    if throw:
+        raise RuntimeError(message)
+    warnings.warn(message, ConvergenceWarning, stacklevel=3)
 
 
 def gromov_hausdorff(
@@ -208,6 +281,7 @@ def gromov_hausdorff(
     loss: str = "linf",
     p: float | None = None,
     eps: float | None = None,
+    throw: bool = False,
     **options,
 ) -> GHResult:
     """Gromov-Hausdorff distance between two shapes by coupled GMDS (eq. 38-40).
@@ -217,14 +291,20 @@ def gromov_hausdorff(
       n_samples: farthest-point samples per shape (N = M, §6.4; the paper uses 50).
       loss: IRLS loss: "linf" (default; the reported distance is the true max distortion),
         "l2", "lp" (with ``p``), "huber" / "geman_mcclure" (with ``eps`` in shape units).
-      **options: further ``GMDSOptions`` (init_points, candidates, rounds, sweeps, ...).
+      throw: raise ``RuntimeError`` instead of warning when the solve hit its rounds cap
+        (``GHResult.converged`` False).
+      **options: further ``GMDSOptions`` (init_points, candidates, rounds, sweeps, tol, ...).
 
-    Returns a ``GHResult``; ``d(a, b) == d(b, a)`` exactly (pairs are solved in a canonical order).
+    Returns a ``GHResult``; ``d(a, b) == d(b, a)`` exactly (pairs are solved in a canonical
+    order).  The host wrapper of ``solve_pair``: it prepares ``Shape``s, pads the pair to
+    bucketed sizes (few compiles) and checks convergence.
     """
     opts = gmds_options(loss, p=p, eps=eps, **options)
     check_dtypes(a, b)
-    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
-    return _in_canonical_order(A, B, lambda x, y: _solve_result(*_bucketed(x, y), opts))
+    A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
+    result = _in_canonical_order(A, B, lambda x, y: _solve_result(*_bucketed(x, y), opts))
+    check_converged(result, throw, "gromov_hausdorff")
+    return result
 
 
 def _in_canonical_order(A: Sampled, B: Sampled, solve):
@@ -251,7 +331,7 @@ def canonical_forms_distance(a, b, *, dim: int = 2, n_samples: int = 100) -> flo
     if dim != 2:
         raise ValueError(f"only dim=2 canonical forms are supported, got dim={dim}")
     check_dtypes(a, b)
-    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     Xa, _ = canonical_form(A.sample_geodesics(), dim)
     Xb, _ = canonical_form(B.sample_geodesics(), dim)
     if fingerprint(A) > fingerprint(B):
@@ -278,7 +358,7 @@ def smooth_distance(
             )
     opts = gmds_options(loss, p=p, **options)
     sol = solve_gh(jax.lax.stop_gradient(A), jax.lax.stop_gradient(B), opts)
-    return distortions(A, B, sol.f, sol.g, opts.loss, opts.p, opts.eps)[3]
+    return distortions(A, B, sol.f, sol.g, opts.loss)[3]
 
 
 class ParetoResult(_PairMaps):
@@ -297,6 +377,8 @@ class ParetoResult(_PairMaps):
       memberships_a, memberships_b: (L, N), (L, M) the memberships at every frontier point.
       points_a, f_points, points_b, g_points, samples_*, f_/g_triangles, f_/g_barycentric:
         the samples and the maps f: a → b, g: b → a at that point, as in ``GHResult``.
+      converged: (L,) per frontier point, True when its last alternation lowered ε by less
+        than the GMDS options' ``tol`` (relative).
       delta: threshold of the crisp parts (eq. 24).
     """
 
@@ -309,6 +391,7 @@ class ParetoResult(_PairMaps):
     membership_b: Float[Array, " M"]
     memberships_a: Float[Array, "L N"]
     memberships_b: Float[Array, "L M"]
+    converged: Bool[Array, " L"]
     delta: float = eqx.field(static=True, default=0.5)
 
     @property
@@ -340,20 +423,7 @@ def partial_options(**kwargs) -> PartialOptions:
         raise ValueError(
             f"unknown partial option(s) {sorted(set(kwargs) - names)}; known: {sorted(names)}"
         )
-    for name in ("alternations", "membership_steps"):
-        if name in kwargs:
-            kwargs[name] = positive_int(kwargs[name], name)
-    for name in ("crispness", "membership_p", "membership_step"):
-        if name in kwargs:
-            kwargs[name] = finite_number(kwargs[name], name)
-    opts = PartialOptions(**kwargs)
-    if not opts.crispness >= 1.0:
-        raise ValueError(
-            f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {opts.crispness}"
-        )
-    if not (opts.membership_p >= 1.0 and opts.membership_step > 0):
-        raise ValueError("membership_p must be >= 1 and membership_step > 0")
-    return opts
+    return PartialOptions(**kwargs)  # validates itself
 
 
 def check_lambdas(lambdas) -> np.ndarray:
@@ -369,18 +439,38 @@ def check_lambdas(lambdas) -> np.ndarray:
     return np.unique(lam)
 
 
+def solve_partial(
+    A: Sampled,
+    B: Sampled,
+    lambdas,
+    options: GMDSOptions = GMDSOptions(),
+    partial_options: PartialOptions = PartialOptions(),
+) -> ParetoResult:
+    """The fuzzy Pareto frontier of two prepared shapes (§4.3, §6.7): pure and traceable
+    (``jax.jit``, ``jax.vmap`` over ``stack``-ed shapes; ``lambdas`` (L,) traced).
+
+    ``lambdas`` must be sorted, in [0, 1] (``partial_similarity`` checks and sorts them);
+    both role assignments are solved and the better kept at each λ.  Returns a
+    ``ParetoResult`` at the frontier point of the Salukwadze distance (eq. 14)."""
+    dtype = A.geodesics.dtype
+    lambdas = jnp.asarray(lambdas, dtype)
+    sol = solve_partial_both(A, B, lambdas, options, partial_options)
+    score = salukwadze_scores(sol, A, B)
+    k = jnp.argmin(score)
+    f, g = jax.tree.map(lambda x: x[k], (sol.f, sol.g))
+    return ParetoResult(
+        lambdas=lambdas, epsilons=sol.epsilons, partialities=sol.partialities, salukwadze=score[k], index=k,
+        membership_a=sol.m_a[k], membership_b=sol.m_b[k], memberships_a=sol.m_a, memberships_b=sol.m_b,
+        converged=sol.converged, **_pair_maps(A, B, f, g),
+    )  # fmt: skip
+
+
 @jit(static_argnames=("opts", "popts"), exported=True)
 def _solve_partial_fields(
     A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions
 ) -> dict:
-    sol = solve_partial_both(A, B, lambdas, opts, popts)
-    score = salukwadze_scores(sol, A, B)
-    k = jnp.argmin(score)
-    f, g = jax.tree.map(lambda x: x[k], (sol.f, sol.g))
-    return dict(
-        lambdas=lambdas, epsilons=sol.epsilons, partialities=sol.partialities, salukwadze=score[k], index=k,
-        membership_a=sol.m_a[k], membership_b=sol.m_b[k], memberships_a=sol.m_a, memberships_b=sol.m_b, **_pair_maps(A, B, f, g),
-    )  # fmt: skip
+    result = solve_partial(A, B, lambdas, opts, popts)
+    return {k: v for k, v in _fields(result).items() if k != "delta"}
 
 
 def _solve_partial_result(
@@ -418,7 +508,7 @@ def partial_similarity(
     popts = partial_options(alternations=alternations, crispness=crispness)
     opts = gmds_options(loss, **options)
     check_dtypes(a, b)
-    A, B = _prepare(a, n_samples), _prepare(b, n_samples)
+    A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
     result = _in_canonical_order(
         A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts)

@@ -8,9 +8,16 @@ target, eq. 25) is reached as the limit p → ∞ of L_p: each IRLS round raises
 
 from __future__ import annotations
 
+import dataclasses
+from typing import ClassVar
+
+import jax
 import jax.numpy as jnp
 
-__all__ = ["LOSSES", "LINF_SCHEDULE", "linf_schedule", "rho", "irls_weights", "check_loss"]
+__all__ = [
+    "LOSSES", "LINF_SCHEDULE", "linf_schedule", "rho", "irls_weights", "check_loss",
+    "Loss", "L2", "LInf", "Lp", "Huber", "GemanMcClure", "as_loss",
+]  # fmt: skip
 
 LOSSES = ("l2", "lp", "linf", "huber", "geman_mcclure")
 
@@ -28,7 +35,7 @@ def linf_schedule(rounds: int) -> tuple[float, ...]:
 
 def check_loss(loss: str, p: float | None, eps: float | None) -> None:
     """Raise ``ValueError`` for an unknown loss or a missing/invalid parameter."""
-    if loss not in LOSSES:
+    if not isinstance(loss, str) or loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
     if loss == "lp" and (p is None or not p >= 1.0):
         raise ValueError(f"loss='lp' needs p >= 1, got p={p!r}")
@@ -76,3 +83,110 @@ def irls_weights(r, loss: str, *, p=2.0, eps: float = 1.0, scale=None):
     if loss == "geman_mcclure":
         return eps * eps / (r * r + eps * eps) ** 2
     raise ValueError(f"unknown loss {loss!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Loss:
+    """A robust loss ρ with its IRLS weights: a small static (hashable) object, part of the
+    compiled solver's identity like the rest of ``GMDSOptions``.  Subclasses: ``L2``,
+    ``Lp(p)``, ``LInf`` (the paper's target, reached through the p schedule), ``Huber(eps)``,
+    ``GemanMcClure(eps)`` (eps in the shapes' units)."""
+
+    name: ClassVar[str] = ""
+
+    def _parameters(self) -> dict:
+        return {}
+
+    def rho(self, r):
+        """ρ(r) elementwise."""
+        return rho(r, self.name, **self._parameters())
+
+    def weights(self, r, scale=None, p=None):
+        """IRLS weights w = ρ'(r) / (2r) (eq. 37), relative to ``scale`` for the power losses;
+        ``p`` is the L∞ schedule's exponent of the round (``LInf`` only)."""
+        parameters = self._parameters()
+        if p is not None:
+            parameters["p"] = p
+        return irls_weights(r, self.name, scale=scale, **parameters)
+
+
+@dataclasses.dataclass(frozen=True)
+class L2(Loss):
+    """ρ(r) = r²: the GMDS stress (eq. 40)."""
+
+    name: ClassVar[str] = "l2"
+
+
+@dataclasses.dataclass(frozen=True)
+class LInf(Loss):
+    """The max distortion (eq. 25), approached by IRLS rounds at p along ``linf_schedule``."""
+
+    name: ClassVar[str] = "linf"
+
+
+@dataclasses.dataclass(frozen=True)
+class Lp(Loss):
+    """ρ(r) = |r|^p, p ≥ 1."""
+
+    p: float = 2.0
+    name: ClassVar[str] = "lp"
+
+    def __post_init__(self):
+        check_loss("lp", _number(self.p, "p"), None)
+        object.__setattr__(self, "p", float(self.p))
+
+    def _parameters(self) -> dict:
+        return {"p": self.p}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Scaled(Loss):
+    eps: float = 1.0
+
+    def __post_init__(self):
+        check_loss(self.name, None, _number(self.eps, "eps"))
+        object.__setattr__(self, "eps", float(self.eps))
+
+    def _parameters(self) -> dict:
+        return {"eps": self.eps}
+
+
+@dataclasses.dataclass(frozen=True)
+class Huber(_Scaled):
+    """Huber's loss with scale ``eps`` (quadratic below, linear above)."""
+
+    name: ClassVar[str] = "huber"
+
+
+@dataclasses.dataclass(frozen=True)
+class GemanMcClure(_Scaled):
+    """Geman-McClure's redescending loss r² / (r² + eps²)."""
+
+    name: ClassVar[str] = "geman_mcclure"
+
+
+_BY_NAME = {"l2": L2, "linf": LInf, "lp": Lp, "huber": Huber, "geman_mcclure": GemanMcClure}
+
+
+def _number(value, name):
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+
+
+def as_loss(loss, p: float | None = None, eps: float | None = None) -> Loss:
+    """A ``Loss`` from a ``Loss`` or a name of ``LOSSES`` with its parameter (``ValueError``
+    for an unknown name or a missing, invalid or superfluous parameter)."""
+    if isinstance(loss, Loss):
+        return loss
+    check_loss(loss, p, eps)
+    if loss == "lp":
+        return Lp(p)
+    if loss in ("huber", "geman_mcclure"):
+        return _BY_NAME[loss](eps)
+    return _BY_NAME[loss]()
+
+
+for _cls in (L2, LInf, Lp, Huber, GemanMcClure):
+    jax.tree_util.register_static(_cls)  # static data under jit / vmap, like the options

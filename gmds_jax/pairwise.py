@@ -27,17 +27,18 @@ from .distances import (
     FACE_BUCKET,
     FAN_BUCKET,
     VERTEX_BUCKET,
-    _prepare,
     canonical_form,
     check_dtypes,
     check_lambdas,
     gmds_options,
     partial_options,
+    prepared_shape,
 )
 from .geometry.mesh import Shape
+from .objective import correspondence_tables, mean_distortion
 from .problems import Sampled, bucket_size, select, stack_loaded, stack_padded, stacked_struct
 from .solvers.bounds import gh_lower_bound
-from .solvers.gh import GMDSOptions, correspondence_tables, mean_distortion, solve_gh
+from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
 from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
 from .store import SUFFIX, PreparedShapes, info_of, load_prepared, save_prepared
@@ -68,11 +69,11 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
                 raise ValueError(
                     "prepared (Sampled) shapes must already have unit area with normalize='area'"
                 )
-            out.append(_prepare(x, n_samples))
-        else:  # (``_prepare`` refuses anything but a Shape)
+            out.append(prepared_shape(x, n_samples))
+        else:  # (``prepared_shape`` refuses anything but a Shape)
             area = float(np.sum(np.asarray(x.areas))) if isinstance(x, Shape) else None
             out.append(
-                _prepare(
+                prepared_shape(
                     x,
                     n_samples,
                     scale=1.0 / np.sqrt(area) if normalize == "area" and area else None,
@@ -140,7 +141,10 @@ def _groups(sizes: np.ndarray, spread: float = 1.5):
     a folder meshed at one ``n_vertices`` is a single group).  ``sizes``: (K, 3) vertex, face
     and fan counts.  Returns each shape's group (K,) and {group: (V, F, W) padded sizes}."""
     buckets = np.array(
-        [[bucket_size(v, VERTEX_BUCKET), bucket_size(f, FACE_BUCKET)] for v, f, _ in sizes]
+        [
+            [bucket_size(int(v), VERTEX_BUCKET), bucket_size(int(f), FACE_BUCKET)]
+            for v, f, _ in sizes
+        ]
     )
     width = bucket_size(int(np.max(sizes[:, 2])), FAN_BUCKET)
     order = np.argsort(buckets[:, 0], kind="stable")

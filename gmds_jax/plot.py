@@ -33,8 +33,9 @@ def _pyplot():
     return plt
 
 
-def plot_shape(shape, *, samples=None, source: int = 0, ax=None, title: str | None = None):
-    """Mesh, farthest-point samples and the geodesic distance field from vertex ``source``.
+def plot_shape(shape, *, samples=None, source=0, ax=None, title: str | None = None):
+    """Mesh, farthest-point samples and the geodesic distance field from vertex ``source`` (an
+    integer or a 0-d integer array; checked).
 
     Image convention: y grows downwards, as in the input picture.  Returns the axes.
     """

@@ -88,21 +88,22 @@ class Sampled(eqx.Module):
         at the bin edges (``solvers.init.histograms_from_balls``): no scatter per pair.
     """
 
-    vertices: Float[Array, "V 2"]
-    faces: Int[Array, "F 3"]
-    neighbors: Int[Array, "F 3"]
-    fan: Int[Array, "V W"]
-    geodesics: Float[Array, "V V"] | StackedGeodesics
-    areas: Float[Array, " V"]
-    valid: Bool[Array, " V"]
-    samples: Int[Array, " N"]
-    to_samples: Float[Array, "V N"]
-    measure: Float[Array, " N"]
-    area: Float[Array, ""]
-    diameter: Float[Array, ""]
-    ball_distances: Float[Array, "N V"]
-    ball_area: Float[Array, "N V"]
-    ball_moment: Float[Array, "N V"]
+    vertices: Float[Array, "*batch V 2"]
+    faces: Int[Array, "*batch F 3"]
+    neighbors: Int[Array, "*batch F 3"]
+    fan: Int[Array, "*batch V W"]
+    geodesics: Float[Array, "*batch V V"] | StackedGeodesics
+    areas: Float[Array, "*batch V"]
+    valid: Bool[Array, "*batch V"]
+    samples: Int[Array, "*batch N"]
+    to_samples: Float[Array, "*batch V N"]
+    measure: Float[Array, "*batch N"]
+    area: Float[Array, "*batch"]
+    diameter: Float[Array, "*batch"]
+    ball_distances: Float[Array, "*batch N V"]
+    ball_area: Float[Array, "*batch N V"]
+    ball_moment: Float[Array, "*batch N V"]
+    # (``*batch``: the leading axes of ``stack``-ed shapes; none for one shape.)
 
     @property
     def n_samples(self) -> int:
@@ -111,6 +112,10 @@ class Sampled(eqx.Module):
     def sample_geodesics(self) -> Array:
         """(N, N) geodesic distances between the samples."""
         return self.to_samples[self.samples]
+
+    def voronoi_cells(self) -> Array:
+        """(V,) int32: each vertex's geodesically nearest sample (its Voronoi cell, §2.1)."""
+        return jnp.argmin(self.to_samples, axis=1).astype(jnp.int32)
 
 
 def _fans(faces: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -346,8 +351,19 @@ def _aligned_empty(shape, dtype) -> np.ndarray:
 
 
 def stack(xs):
-    """PyTrees of equal shapes (e.g. ``Sampled`` padded alike) stacked along a new axis 0
-    (in numpy when the arrays are concrete: no compilation per count and size)."""
+    """Prepared shapes (or any PyTrees of equal shapes) stacked along a new axis 0, for
+    ``jax.vmap``: ``Sampled`` shapes of different sizes are first padded to the largest
+    (``pad_sampled``; padding changes no result), and all must have as many samples.  In
+    numpy when the arrays are concrete: no compilation per count and size."""
+    xs = list(xs)
+    if not xs:
+        raise ValueError("stack needs at least one shape")
+    if all(isinstance(x, Sampled) for x in xs):
+        counts = sorted({x.n_samples for x in xs})
+        if len(counts) > 1:
+            raise ValueError(f"stacked shapes need equal sample counts, got {counts}")
+        sizes = [max(size) for size in zip(*map(_sizes, xs))]
+        xs = [x if list(_sizes(x)) == sizes else pad_sampled(x, *sizes) for x in xs]
     traced = any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves(xs))
     return jax.tree.map(lambda *a: jnp.stack(a) if traced else jax.device_put(np.stack(a)), *xs)
 

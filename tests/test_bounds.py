@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import gmds_jax as gj
+from gmds_jax.objective import correspondence_tables
 from gmds_jax.solvers.bounds import GRID, gh_lower_bound
 from gmds_jax.solvers.embedding import MeshPoints
-from gmds_jax.solvers.gh import correspondence_tables
 
 
 def exact_gh(DX, DY) -> float:

@@ -242,7 +242,7 @@ def test_library_meshes_are_one_polygon(horse_mask):
     for source in sources:
         rings = source_to_polygon(source)
         v, f = triangulate_polygon(rings, 400)
-        assert len(geo._polygon_boundary(v, f)) == len(rings)
+        assert len(geo.polygon_boundary(v, f)) == len(rings)
 
 
 # --------------------------------------------------------------------------- geodesic_matrix arguments

@@ -8,6 +8,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import gmds_jax as gj
+from gmds_jax import objective
 from gmds_jax.distances import fingerprint, gmds_options
 from gmds_jax.losses import irls_weights, rho
 from gmds_jax.problems import pad_sampled
@@ -134,7 +135,7 @@ def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
     def total(f):
         # Each pair once (½ of the symmetric sum) plus the field term: what every block step lowers.
         return 0.5 * _stress(B, f, DA, w) + w_field * float(
-            jnp.sum((gh.interpolate(field_values, B, f) - 1.0) ** 2)
+            jnp.sum((objective.interpolate(field_values, B, f) - 1.0) ** 2)
         )
 
     values, free = [total(f)], f
@@ -143,7 +144,9 @@ def test_sweeps_with_a_vertex_field_term_never_increase_the_stress(pair):
         values.append(total(f))
     assert all(b <= a * (1 + 1e-5) for a, b in zip(values, values[1:])), values
     # The same sweeps without the field term end where the field is lower.
-    pulled, unpulled = (float(jnp.mean(gh.interpolate(field_values, B, x))) for x in (f, free))
+    pulled, unpulled = (
+        float(jnp.mean(objective.interpolate(field_values, B, x))) for x in (f, free)
+    )
     assert pulled > unpulled + 0.05, (pulled, unpulled)
 
 

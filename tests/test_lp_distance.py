@@ -5,8 +5,8 @@ import pytest
 
 import gmds_jax as gj
 from gmds_jax.cli import main
+from gmds_jax.objective import mean_distortion
 from gmds_jax.solvers.embedding import MeshPoints
-from gmds_jax.solvers.gh import mean_distortion
 
 from .conftest import small_mask
 
@@ -61,7 +61,7 @@ def test_which_maps_and_value_a_matrix_holds(prepared, monkeypatch, kwargs, loss
     seen = []
 
     def chunk(stack_a, stack_b, a, b, opts, popts, lambdas, values):
-        seen.append((opts.loss, opts.p, values))
+        seen.append((opts.loss.name, opts.p, values))
         return np.zeros((len(a), len(values)))
 
     monkeypatch.setattr(gj.pairwise, "_gh_chunk", chunk)

@@ -28,6 +28,7 @@ sweeps until nothing changes.  Works on any triangle mesh (surfaces too), O(V ·
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -285,7 +286,7 @@ def exact_geodesics(
 
     # A's rows at the reflex corners, read from the tiles.
     tr, orr = reflex // block, reflex % block
-    tq, oq = np.arange(V) // block, np.arange(V) % block
+    tq, oq = (x.astype(np.int32) for x in (np.arange(V) // block, np.arange(V) % block))
     up = tr[:, None] <= tq[None]
     a_rv = tiles[
         jnp.asarray(pid)[tr][:, tq],
@@ -407,8 +408,9 @@ def marching_geodesics(
     *,
     chunk: int = 64,
     max_sweeps: int = 2000,
-) -> jax.Array:
-    """Marching distances (S, V) from each source vertex; S a multiple of ``chunk``.
+) -> tuple[jax.Array, jax.Array]:
+    """Marching distances (S, V) from each source vertex, S a multiple of ``chunk``, and
+    whether every chunk's sweeps stopped changing before ``max_sweeps`` (() bool).
 
     ``idx`` (U, 3) and ``geo`` (U, 5) describe the U = 3F triangle updates (see
     ``_triangle_update_tables``); ``incidence`` (V, K) lists the updates of each vertex.
@@ -447,10 +449,11 @@ def marching_geodesics(
             t_new = update(t)
             return t_new, jnp.any(t_new < t), n + 1
 
-        t, _, _ = jax.lax.while_loop(cond, body, (t0, jnp.array(True), 0))
-        return t
+        t, changed, _ = jax.lax.while_loop(cond, body, (t0, jnp.array(True), 0))
+        return t, ~changed
 
-    return jax.lax.map(one_chunk, sources.reshape(-1, chunk)).reshape(-1, V)
+    t, settled = jax.lax.map(one_chunk, sources.reshape(-1, chunk))
+    return t.reshape(-1, V), jnp.all(settled)
 
 
 def _as_mesh(shape_or_mesh):
@@ -499,7 +502,7 @@ def _boundary_meeting(a: np.ndarray, b: np.ndarray, ends: np.ndarray) -> tuple[i
     return (int(i[hit[0]]), int(j[hit[0]])) if len(hit) else None
 
 
-def _polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
+def polygon_boundary(vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
     """Boundary loops (outer CCW, holes CW) of a mesh that covers one polygon region (holes
     allowed) exactly once, or ``ValueError`` saying what else it is.
 
@@ -609,7 +612,7 @@ def geodesic_matrix(
     if method == "exact":
         chunk = chunk or 128
         Vp = _bucket(V, chunk)
-        loops = _polygon_boundary(vertices, faces)
+        loops = polygon_boundary(vertices, faces)
         edges, w_out, w_in, reflex = polygon_corners(vertices, loops)
         edges = _pushed_edges(
             edges, 1e-5 * np.abs(vertices).max()
@@ -641,7 +644,7 @@ def geodesic_matrix(
     inc = _incidence(idx[:, 2], V)
     Sp = _bucket(V, chunk)
     src = np.concatenate([np.arange(V), np.zeros(Sp - V, dtype=np.int64)])
-    d = marching_geodesics(
+    d, settled = marching_geodesics(
         *(
             jax.device_put(a)
             for a in (
@@ -653,5 +656,12 @@ def geodesic_matrix(
         ),
         chunk=chunk,
     )
+    if not bool(settled):
+        warnings.warn(
+            "marching geodesics stopped at their sweep cap before converging: some distances "
+            "are overestimated (is the mesh very long and thin?); method='exact' has no cap",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     d = _unpadded(d, V, V)
     return jax.device_put(np.minimum(d, d.T))

@@ -29,6 +29,7 @@ from ..problems import Sampled
 
 __all__ = [
     "MeshPoints",
+    "best_placement_vertices",
     "field",
     "at_points",
     "point_to_point",
@@ -79,6 +80,19 @@ def place_at_vertices(X: Sampled, vids) -> MeshPoints:
     f = X.fan[vids, 0]
     bary = (X.faces[f] == vids[:, None]).astype(X.geodesics.dtype)
     return MeshPoints(f, bary)
+
+
+def best_placement_vertices(to_points, weights, want, allowed):
+    """(k,) int32: for each of k new points, the allowed vertex whose distances to n placed
+    points best match the wanted ones, in the weighted L2 sense (§6.4's interpolation):
+    argmin_v Σ_j w_j (to_points[v, j] − want[k, j])², over vertices with ``allowed`` (V,).
+
+    to_points: (V, n) distances from every vertex to the placed points; weights: (n,);
+    want: (k, n).  Vertices with ``allowed`` False are never chosen (any vertex when none is
+    allowed)."""
+    cost = ((to_points**2) @ weights)[:, None] - 2.0 * to_points @ (weights * want).T  # (V, k)
+    cost = jnp.where(allowed[:, None], cost, jnp.inf)  # up to a constant per column
+    return jnp.argmin(cost, axis=0).astype(jnp.int32)
 
 
 def _quad(H, h, b):
@@ -310,7 +324,7 @@ def _hops(pts: MeshPoints, X: Sampled, values, fixed_columns, bound, d_t, c_t, w
     k = jnp.argmax(zero, axis=1)
     across = X.neighbors[t, (k + 1) % 3]
     far = (
-        jnp.sum(X.faces[jnp.maximum(across, 0)], axis=1)
+        jnp.sum(X.faces[jnp.maximum(across, 0)], axis=1, dtype=corners.dtype)  # int32 in x64 too
         - corners[rows, (k + 1) % 3]
         - corners[rows, (k + 2) % 3]
     )

@@ -16,28 +16,31 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import finite_number, positive_int
-from ..losses import check_loss, irls_weights, linf_schedule, rho
+from ..losses import LInf, Loss, as_loss, linf_schedule
+from ..objective import (
+    Parts,
+    distortions,
+    fuzzy_terms,
+    keep_better,
+    max_distortion,
+    objective,
+    out_weights,
+)
 from ..problems import Sampled
-from .embedding import Field, MeshPoints, at_points, field, place_at_vertices, sweep, with_field
+from .embedding import (
+    MeshPoints,
+    best_placement_vertices,
+    field,
+    place_at_vertices,
+    sweep,
+    with_field,
+)
 from .init import best_discrete_maps, descriptors, init_method
 
-__all__ = [
-    "GMDSOptions",
-    "GHSolution",
-    "Parts",
-    "solve_gh",
-    "distortions",
-    "mean_distortion",
-    "correspondence_tables",
-    "fuzzy_terms",
-    "membership_terms",
-    "interpolate",
-    "keep_better",
-    "levels_for",
-]
+__all__ = ["GMDSOptions", "GHSolution", "solve_gh", "irls", "converged_history", "levels_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,8 +49,11 @@ class GMDSOptions:
     at construction: a bad value raises ``ValueError`` naming the field.
 
     Attributes:
-      loss: "linf" (default, the paper's target), "l2", "lp", "huber", "geman_mcclure".
-      p: exponent for "lp"; eps: scale (shape units) for "huber" / "geman_mcclure".
+      loss: a ``gmds_jax.losses.Loss`` (``LInf()``, ``L2()``, ``Lp(p)``, ``Huber(eps)``,
+        ``GemanMcClure(eps)``) or its name "linf" (default, the paper's target), "l2", "lp",
+        "huber", "geman_mcclure" with the parameter in ``p`` / ``eps``; stored as the object.
+      p: exponent of ``GHResult.lp_distance`` (and of a named "lp" loss); eps: scale (shape
+        units) of a named "huber" / "geman_mcclure" loss.
       init_points: n0, samples of the coarsest level placed by the discrete search.
       candidates: K descriptor matches per coarse point (the reduced space has K^n0 maps).
       init: the discrete search (§6.5): "exhaustive" (the global minimum over the K^n0 maps),
@@ -64,9 +70,14 @@ class GMDSOptions:
       hypothesis_levels: how many levels all hypotheses go through before the best one goes on
         alone (default 2: with levels 6, 12, 24, 50 the best after 12 goes on; None: all but the
         last).
+      tol: convergence tolerance: a solve is ``converged`` when its last IRLS round at full
+        resolution lowered the objective by less than ``tol`` (relative).
+      early_stop: stop each level's IRLS rounds at the first that improves by less than
+        ``tol`` (``rounds`` is then a cap); off by default: for L∞ a later round at a larger p
+        can still lower the maximum after a flat one.
     """
 
-    loss: str = "linf"
+    loss: Loss | str = "linf"
     p: float = 2.0
     eps: float = 1.0
     init_points: int = 6
@@ -81,12 +92,16 @@ class GMDSOptions:
     reflections: bool = True
     hypotheses: int = 4
     hypothesis_levels: int | None = 2
+    tol: float = 1e-2
+    early_stop: bool = False
 
     def __post_init__(self):
         """Every field checked at construction (``ValueError`` naming it), so an invalid option
         never reaches XLA; numbers are stored as Python int / float (one hash per value)."""
         for f in dataclasses.fields(self):
             value, default = getattr(self, f.name), f.default
+            if f.name == "loss":
+                continue
             if isinstance(default, bool):
                 if not isinstance(value, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be True or False, got {value!r}")
@@ -98,7 +113,17 @@ class GMDSOptions:
             elif isinstance(default, str) and not isinstance(value, str):
                 raise ValueError(f"{f.name} must be a string, got {value!r}")
             object.__setattr__(self, f.name, value)
-        check_loss(self.loss, self.p, self.eps)
+        # The loss as an object (``gmds_jax.losses``); a name takes its parameter from p / eps.
+        # p stays the exponent of ``lp_distance`` (the loss's own for ``Lp``).
+        named = isinstance(self.loss, str)
+        loss = as_loss(
+            self.loss,
+            self.p if named and self.loss == "lp" else None,
+            self.eps if named and self.loss in ("huber", "geman_mcclure") else None,
+        )
+        object.__setattr__(self, "loss", loss)
+        object.__setattr__(self, "p", getattr(loss, "p", self.p))
+        object.__setattr__(self, "eps", getattr(loss, "eps", self.eps))
         if self.init_points < 3:
             raise ValueError(f"need init_points >= 3, got {self.init_points}")
         method = init_method(
@@ -115,8 +140,14 @@ class GMDSOptions:
             raise ValueError(f"descriptor_bins must be >= 2, got {self.descriptor_bins}")
         if self.mixed_weight < 0:
             raise ValueError(f"mixed_weight must be >= 0, got {self.mixed_weight}")
+        if not 0 <= self.tol < 1:
+            raise ValueError(f"tol is a relative improvement in [0, 1), got {self.tol}")
         if not 1 <= self.hypotheses <= 4:
             raise ValueError(f"hypotheses must be 1 to 4, got {self.hypotheses}")
+
+
+# A PyTree with no leaves: options pass through jit, vmap (in_axes None) and grad as static data.
+jax.tree_util.register_static(GMDSOptions)
 
 
 class GHSolution(eqx.Module):
@@ -124,6 +155,12 @@ class GHSolution(eqx.Module):
 
     f: N points of S mapped onto T(Q); g: M points of Q mapped onto T(S).
     dis_f, dis_g, dis_fg: () max distortions (eq. 38 terms); stress: () Σ μμρ(r) over all terms.
+    stats: (levels, max(rounds, coarse_rounds) + 1) the objective the IRLS minimises (the max
+      distortion for L∞, else the stress) of the best maps after 0, 1, ... rounds at each
+      multiresolution level (of the hypothesis that went on); NaN for rounds not run.
+    iterations: () IRLS rounds run over all levels (fewer than the cap with ``early_stop``).
+    converged: () True when the last round at full resolution lowered the objective by less
+      than ``tol`` (relative): the rounds cap did not cut the descent short.
     """
 
     f: MeshPoints
@@ -132,6 +169,9 @@ class GHSolution(eqx.Module):
     dis_g: Float[Array, ""]
     dis_fg: Float[Array, ""]
     stress: Float[Array, ""]
+    stats: Float[Array, "levels rounds"]
+    iterations: Int[Array, ""]
+    converged: Bool[Array, ""]
 
     @property
     def distance(self):
@@ -172,171 +212,7 @@ def _prefix(X: Sampled, n: int) -> Sampled:
     )
 
 
-def _residuals(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field):
-    """r_f (n, n), r_g (m, m), r_m (n, m) with zero diagonals; and d_A(s, g), d_B(q, f).
-
-    ``f`` and ``g`` may carry their fields (``Field``, as the solver keeps them); all
-    distances are then read from the fields."""
-    d_b_ff, d_a_gg, d_a_g, d_b_f = _image_distances(A, B, f, g)
-    DA, DB = A.sample_geodesics(), B.sample_geodesics()
-    n, m = DA.shape[0], DB.shape[0]
-    r_f = (d_b_ff - DA) * (1 - jnp.eye(n, dtype=DA.dtype))
-    r_g = (d_a_gg - DB) * (1 - jnp.eye(m, dtype=DA.dtype))
-    return r_f, r_g, d_a_g - d_b_f.T, d_a_g, d_b_f
-
-
-def _image_distances(A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field):
-    """The interpolated distances the residuals compare with the sample geodesics:
-    d_B(f(s_i), f(s_j)) (n, n) and d_A(g(q_k), g(q_l)) (m, m) (diagonals as interpolated),
-    d_A(s_i, g(q_k)) (n, m) and d_B(q_k, f(s_i)) (m, n)."""
-    f = f if isinstance(f, Field) else with_field(B, f)
-    g = g if isinstance(g, Field) else with_field(A, g)
-    return (
-        at_points(f.values, B, f.points),
-        at_points(g.values, A, g.points),
-        g.values[A.samples],
-        f.values[B.samples],
-    )
-
-
-def _stress(r_f, r_g, r_m, mu, nu, loss: str, p: float, eps: float):
-    """Σ μμρ(r) over the three families of terms (eq. 40 with unit weights; symmetric r_f
-    and r_g count each pair once)."""
-
-    def total(r, w):
-        return jnp.sum(w * rho(r, loss, p=p, eps=eps))
-
-    return (
-        0.5 * total(r_f, jnp.outer(mu, mu))
-        + 0.5 * total(r_g, jnp.outer(nu, nu))
-        + total(r_m, jnp.outer(mu, nu))
-    )
-
-
-def _max_distortion(r_f, r_g, r_m, outs=()):
-    """The largest |term| over the three residual families and the out-of-part terms ``outs``."""
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(r)) for r in (r_f, r_g, r_m, *outs)]))
-
-
-def keep_better(best, candidate):
-    """``candidate`` where its score (last element) is lower than ``best``'s, else ``best``."""
-    better = candidate[-1] < best[-1]
-    return jax.tree.map(lambda new, old: jnp.where(better, new, old), candidate, best)
-
-
-def distortions(
-    A: Sampled,
-    B: Sampled,
-    f: MeshPoints,
-    g: MeshPoints,
-    loss: str = "l2",
-    p: float = 2.0,
-    eps: float = 1.0,
-):
-    """(dis f, dis g, dis(f, g), stress) of the maps, with interpolated distances (eq. 38, 40)."""
-    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
-    stress = _stress(r_f, r_g, r_m, A.measure, B.measure, loss, p, eps)
-    return jnp.max(jnp.abs(r_f)), jnp.max(jnp.abs(r_g)), jnp.max(jnp.abs(r_m)), stress
-
-
-def mean_distortion(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, p: float):
-    """½ (Σ w |r|^p / Σ w)^{1/p}: the L_p mean of the distortions with the weights of the
-    stress that loss="lp" minimises (eq. 40: μ_i μ_j, ν_k ν_l per pair, μ_i ν_k), a GH_p-style
-    value (Mémoli).  At most the L∞ distance ½ max |r|, and its limit as p → ∞."""
-    r_f, r_g, r_m, _, _ = _residuals(A, B, f, g)
-    mu, nu = A.measure, B.measure
-    # Relative to the largest |r| (no overflow at large p; a zero distortion stays zero).
-    scale = _max_distortion(r_f, r_g, r_m)
-    safe = jnp.where(scale > 0, scale, 1.0)
-    stress = _stress(r_f / safe, r_g / safe, r_m / safe, mu, nu, "lp", p, 1.0)
-    off_n, off_m = (1 - jnp.eye(x.shape[0], dtype=x.dtype) for x in (mu, nu))
-    total_weight = _stress(off_n, off_m, jnp.ones_like(r_m), mu, nu, "lp", p, 1.0)  # every |r| = 1
-    return 0.5 * scale * (stress / total_weight) ** (1.0 / p)
-
-
-def correspondence_tables(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
-    """(T_A, T_B), both (n + m, n + m): the distances of the two finite spaces the maps put in
-    correspondence, X' = (A's samples, g's images) on A and Y' = (f's images, B's samples) on B,
-    paired index by index ((s_i, f(s_i)) and (g(q_k), q_k)).  The same interpolated distances
-    as the residuals of eq. 38 (zero diagonals): ½ max |T_B − T_A| is the distance."""
-    d_b_ff, d_a_gg, d_a_g, d_b_f = _image_distances(A, B, f, g)
-
-    def off_diagonal(x):
-        return x * (1 - jnp.eye(x.shape[0], dtype=x.dtype))
-
-    T_A = jnp.block([[off_diagonal(A.sample_geodesics()), d_a_g], [d_a_g.T, off_diagonal(d_a_gg)]])
-    T_B = jnp.block([[off_diagonal(d_b_ff), d_b_f.T], [d_b_f, off_diagonal(B.sample_geodesics())]])
-    return T_A, T_B
-
-
-class Parts(eqx.Module):
-    """Fixed fuzzy parts for the weighted embedding step of the partial problem (eq. 43).
-
-    m_a (n,), m_b (m,): memberships of the samples; field_a (V_A,), field_b (V_B,): the same
-    memberships on the mesh vertices (interpolated at the images, for the D-terms);
-    D: () weight of the out-of-part terms (≥ the larger diameter).
-    """
-
-    m_a: Float[Array, " n"]
-    m_b: Float[Array, " m"]
-    field_a: Float[Array, " VA"]
-    field_b: Float[Array, " VB"]
-    D: Float[Array, ""]
-
-
-def interpolate(values, X: Sampled, pts: MeshPoints):
-    """(n,) a per-vertex field (V,) of X interpolated at mesh points (barycentric)."""
-    return jnp.sum(pts.bary * values[X.faces[pts.faces]], axis=1)
-
-
-def fuzzy_terms(
-    A: Sampled, B: Sampled, f: MeshPoints | Field, g: MeshPoints | Field, parts: Parts | None
-):
-    """The terms of eq. 19/43 (the plain residuals of eq. 38 when ``parts`` is None):
-    membership-weighted residuals (r_f, r_g, r_m) and the out-of-part terms
-    D m_a (1 − m_b(f)) (n,) and D m_b (1 − m_a(g)) (m,) (empty without parts); and d_S(s, g)."""
-    r_f, r_g, r_m, d_a_g, _ = _residuals(A, B, f, g)
-    if parts is None:
-        return (r_f, r_g, r_m), (), d_a_g
-    f, g = (x.points if isinstance(x, Field) else x for x in (f, g))
-    return *membership_terms((r_f, r_g, r_m), A, B, f, g, parts), d_a_g
-
-
-def membership_terms(residuals, A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts):
-    """Eq. 43's terms from the plain residuals (r_f, r_g, r_m) of maps f, g: the residuals
-    weighted by the memberships, and the out-of-part terms (D m_a (1 − m_b(f)), D m_b (1 − m_a(g)))."""
-    r_f, r_g, r_m = residuals
-    ma, mb = parts.m_a, parts.m_b
-    weighted = (ma[:, None] * ma * r_f, mb[:, None] * mb * r_g, ma[:, None] * mb * r_m)
-    outs = (
-        parts.D * ma * (1 - interpolate(parts.field_b, B, f)),
-        parts.D * mb * (1 - interpolate(parts.field_a, A, g)),
-    )
-    return weighted, outs
-
-
-def _out_weights(mu):
-    """Measure weights of the out-of-part terms: each counts like one pair term."""
-    return mu / mu.shape[0]
-
-
-def _max_or_stress(r_f, r_g, r_m, mu, nu, opts: GMDSOptions, outs=()):
-    """What the solver minimises: the max distortion for L∞, the stress otherwise (with the
-    out-of-part terms ``outs`` of the partial problem, if any)."""
-    if opts.loss == "linf":
-        return _max_distortion(r_f, r_g, r_m, outs)
-    stress = _stress(r_f, r_g, r_m, mu, nu, opts.loss, opts.p, opts.eps)
-    for o, w in zip(outs, (mu, nu)):
-        stress = stress + jnp.sum(_out_weights(w) * rho(o, opts.loss, p=opts.p, eps=opts.eps))
-    return stress
-
-
-def _score(A, B, f, g, opts: GMDSOptions, parts: Parts | None = None):
-    (r_f, r_g, r_m), outs, _ = fuzzy_terms(A, B, f, g, parts)
-    return _max_or_stress(r_f, r_g, r_m, A.measure, B.measure, opts, outs)
-
-
-def _irls(
+def irls(
     A: Sampled,
     B: Sampled,
     f: MeshPoints,
@@ -345,8 +221,12 @@ def _irls(
     rounds: int,
     parts: Parts | None = None,
 ):
-    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B;
-    returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round).
+    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B.
+
+    Returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round) and
+    the round history (rounds + 1,): the best score after 0, 1, ... rounds (NaN for rounds not
+    run: with ``opts.early_stop`` the rounds stop once one improves the best by less than
+    ``opts.tol``, relative).
 
     With ``parts`` the terms are those of eq. 43: residuals weighted by the memberships, and
     the out-of-part terms as an interpolated vertex field (target 1) in the sweeps."""
@@ -364,18 +244,14 @@ def _irls(
     columns_b = jnp.concatenate([B.to_samples, *fields_b], 1)
     bound = jnp.maximum(jnp.maximum(A.diameter, B.diameter), 1.0)  # distances, and memberships ≤ 1
 
-    def one_round(r, state):
-        f, g, best = state
-        (r_f, r_g, r_m), outs, d_a_g = fuzzy_terms(A, B, f, g, parts)
-        best = keep_better(
-            best, (f.points, g.points, _max_or_stress(r_f, r_g, r_m, mu, nu, opts, outs))
-        )
+    def one_round(r, f, g, terms):
+        (r_f, r_g, r_m), outs, d_a_g = terms
         # One scale for all term families keeps their relative weights (L_p, L∞).
-        scale = _max_distortion(r_f, r_g, r_m, outs)
-        p = schedule[r] if opts.loss == "linf" else opts.p
+        scale = max_distortion(r_f, r_g, r_m, outs)
+        p = schedule[r] if isinstance(opts.loss, LInf) else None  # the L∞ schedule's exponent
 
         def w(res):
-            return irls_weights(res, opts.loss, p=p, eps=opts.eps, scale=scale)
+            return opts.loss.weights(res, scale=scale, p=p)
 
         w_f = jnp.outer(mu, mu) * w(r_f) * eye_n
         w_g = jnp.outer(nu, nu) * w(r_g) * eye_m
@@ -392,11 +268,11 @@ def _irls(
             )
             f_extra = (
                 jnp.ones_like(mu)[:, None],
-                (_out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None],
+                (out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None],
             )
             g_extra = (
                 jnp.ones_like(nu)[:, None],
-                (_out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None],
+                (out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None],
             )
         f = sweep(
             f,
@@ -417,13 +293,49 @@ def _irls(
             opts.sweeps,
             bound,
         )
-        return f, g, best
+        return f, g
 
-    start = (f, g, jnp.asarray(jnp.inf, DA.dtype))
-    f, g, best = jax.lax.fori_loop(
-        0, rounds, one_round, (with_field(B, f), with_field(A, g), start)
+    def scored(f, g):
+        terms = fuzzy_terms(A, B, f, g, parts)
+        (r_f, r_g, r_m), outs, _ = terms
+        return terms, objective(r_f, r_g, r_m, mu, nu, opts.loss, outs)
+
+    def running(state):
+        r, _, _, _, best, previous, _ = state
+        if not opts.early_stop:
+            return r < rounds
+        return (r < rounds) & ((r == 0) | (best[-1] < previous * (1 - opts.tol)))
+
+    def body(state):
+        r, f, g, terms, best, _, history = state
+        f, g = one_round(r, f, g, terms)
+        terms, score = scored(f, g)
+        new_best = keep_better(best, (f.points, g.points, score))
+        return r + 1, f, g, terms, new_best, best[-1], history.at[r + 1].set(new_best[-1])
+
+    f, g = with_field(B, f), with_field(A, g)
+    terms, score = scored(f, g)
+    history = jnp.full(rounds + 1, jnp.nan, DA.dtype).at[0].set(score)
+    start = (
+        jnp.asarray(0),
+        f,
+        g,
+        terms,
+        (f.points, g.points, score),
+        jnp.asarray(jnp.inf, DA.dtype),
+        history,
     )
-    return keep_better(best, (f.points, g.points, _score(A, B, f, g, opts, parts)))
+    *_, best, _, history = jax.lax.while_loop(running, body, start)
+    return best, history
+
+
+def converged_history(history, tol: float):
+    """Whether the last round run (of a history of ``irls``) lowered the best score by less
+    than ``tol``, relative: more rounds would change little."""
+    ran = jnp.isfinite(history)
+    last = jnp.max(jnp.where(ran, jnp.arange(history.shape[0]), 0))
+    before, after = history[jnp.maximum(last - 1, 0)], history[last]
+    return (last > 0) & (before - after <= tol * jnp.abs(before))
 
 
 def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> MeshPoints:
@@ -435,11 +347,7 @@ def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> Mesh
     to_old = field(B, pts)  # (V, n_old)
     want = A.to_samples[A.samples[n_old:n_new], :n_old]  # (n_add, n_old)
     mu = A.measure[:n_old] if m is None else A.measure[:n_old] * m[:n_old] ** 2
-    cost = ((to_old**2) @ mu)[:, None] - 2.0 * to_old @ (
-        mu * want
-    ).T  # (V, n_add), up to a constant per column
-    cost = jnp.where(B.valid[:, None], cost, jnp.inf)
-    new = place_at_vertices(B, jnp.argmin(cost, axis=0).astype(jnp.int32))
+    new = place_at_vertices(B, best_placement_vertices(to_old, mu, want, B.valid))
     return MeshPoints(
         jnp.concatenate([pts.faces, new.faces]), jnp.concatenate([pts.bary, new.bary])
     )
@@ -468,10 +376,7 @@ def solve_gh(
     n_hyp = opts.hypotheses if opts.reflections else 1
     # No more candidates than B has samples (n_samples may be as small as 3).
     search = (n0, min(opts.candidates, M), opts.descriptor_radius, opts.descriptor_bins)
-    part_ab = part_ba = None
-    if parts is not None:
-        part_ab = (parts.m_a, parts.m_b, parts.D, parts.field_a, parts.field_b)
-        part_ba = (parts.m_b, parts.m_a, parts.D, parts.field_b, parts.field_a)
+    part_ab, part_ba = (None, None) if parts is None else (parts, parts.swapped())
     h_a, h_b = descriptors(
         A,
         B,
@@ -491,15 +396,10 @@ def solve_gh(
         if not first:
             m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
             f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
-        return _irls(
-            a,
-            b,
-            f,
-            g,
-            opts,
-            opts.rounds if n == sizes[-1] else opts.coarse_rounds,
-            _prefix_parts(parts, n),
-        )
+        rounds = opts.rounds if n == sizes[-1] else opts.coarse_rounds
+        (f, g, score), history = irls(a, b, f, g, opts, rounds, _prefix_parts(parts, n))
+        width = max(opts.rounds, opts.coarse_rounds) + 1  # one row of ``stats`` per level
+        return f, g, score, jnp.pad(history, (0, width - rounds - 1), constant_values=jnp.nan)
 
     # Every initial map goes through the first ``hypothesis_levels`` coarse levels (the only
     # level if there is one); the best continues alone up to full resolution.
@@ -511,15 +411,24 @@ def solve_gh(
     )
 
     def coarse(fv, gv):
-        f, g, score = place_at_vertices(B, fv), place_at_vertices(A, gv), None
+        f, g, score, rows = place_at_vertices(B, fv), place_at_vertices(A, gv), None, []
         for k, n in enumerate(sizes[:n_parallel]):
-            f, g, score = level(n, f, g, k == 0)
-        return f, g, score
+            f, g, score, history = level(n, f, g, k == 0)
+            rows.append(history)
+        return f, g, score, jnp.stack(rows)
 
-    fs, gs, scores = jax.vmap(coarse)(f_vertices, g_vertices)
+    fs, gs, scores, coarse_stats = jax.vmap(coarse)(f_vertices, g_vertices)
     k = jnp.argmin(scores)
-    f, g = jax.tree.map(lambda x: x[k], (fs, gs))
+    f, g, rows = jax.tree.map(lambda x: x[k], (fs, gs, coarse_stats))
+    rows = list(rows)
     for n in sizes[n_parallel:]:
-        f, g, _ = level(n, f, g, False)
+        f, g, _, history = level(n, f, g, False)
+        rows.append(history)
+    stats = jnp.stack(rows)
     dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
-    return GHSolution(f, g, dis_f, dis_g, dis_fg, stress)
+    return GHSolution(
+        f, g, dis_f, dis_g, dis_fg, stress,
+        stats=stats,
+        iterations=jnp.sum(jnp.isfinite(stats[:, 1:])),
+        converged=converged_history(stats[-1], opts.tol),
+    )  # fmt: skip

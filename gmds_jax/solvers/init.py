@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..objective import Parts
 from ..problems import Sampled
 
 __all__ = ["histograms", "histograms_from_balls", "descriptors", "candidates", "best_discrete_maps"]
@@ -38,7 +39,7 @@ def histograms(X: Sampled, distances, radius, bins: int, vertex_weights=None):
     lower = jnp.floor(d)
     frac = d - lower
     n_rows, width = d.shape[0], bins + 2  # bins ≥ ``bins`` take the zero weights
-    index = (jnp.arange(n_rows)[:, None] * width + lower.astype(jnp.int32)).ravel()
+    index = (jnp.arange(n_rows, dtype=jnp.int32)[:, None] * width + lower.astype(jnp.int32)).ravel()
     size = n_rows * width
     hist = jax.ops.segment_sum((w * (1.0 - frac)).ravel(), index, size) + jax.ops.segment_sum(
         (w * frac).ravel(), index + 1, size
@@ -274,7 +275,7 @@ def best_discrete_maps(
     bins: int,
     n_top: int = 256,
     n_maps: int = 2,
-    parts=None,
+    parts: Parts | None = None,
     hists=None,
     method: str = "exhaustive",
 ):
@@ -288,18 +289,22 @@ def best_discrete_maps(
     then for each orientation the best map that differs from it in at least half of the images
     (repeats where none exists), and their (n_maps,) distortions max_ij |d_A(s_i, s_j) − d_B(π_i, π_j)|.
 
-    ``parts`` (m_a (≥ n0,), m_b (N_B,), D, field_a (V_A,), field_b (V_B,)), optional: part
+    ``parts`` (``Parts`` of A → B: m_a (≥ n0,), m_b (N_B,), field_a, field_b, D), optional: part
     descriptors and the fuzzy distortion of eq. 19, max{m_i m_j |d_A − d_B|, D m_i (1 − m_b(π_i))}.
     ``hists``: the pair's ``descriptors`` (A's, B's), if already computed.
     """
     if hists is None:
         hists = descriptors(
-            A, B, radius_fraction, bins, (None, None) if parts is None else parts[3:]
+            A,
+            B,
+            radius_fraction,
+            bins,
+            (None, None) if parts is None else (parts.field_a, parts.field_b),
         )
     cand = candidates(hists[0][:n0], hists[1], k)  # (n0, k)
     DA = A.sample_geodesics()[:n0, :n0]
     DB = B.sample_geodesics()
-    m_a = jnp.ones(n0, DA.dtype) if parts is None else parts[0][:n0]
+    m_a = jnp.ones(n0, DA.dtype) if parts is None else parts.m_a[:n0]
     weights = m_a[:, None] * m_a
     DC = DB[cand[:, :, None, None], cand[None, None, :, :]]  # (n0, k, n0, k) d_B between candidates
     # Weighted terms m_i m_j |d_A − d_B| = |m_i m_j d_A − m_i m_j d_B|: scale both matrices.
@@ -307,7 +312,7 @@ def best_discrete_maps(
     single = out_b = None
     # out-of-part terms D m_i (1 − m_b(q)) over B's samples (n0, M), and at the candidates (n0, k)
     if parts is not None:
-        out_b = parts[2] * m_a[:, None] * (1 - parts[1][None, :])
+        out_b = parts.D * m_a[:, None] * (1 - parts.m_b[None, :])
         single = jnp.take_along_axis(out_b, cand, axis=1)
     method = init_method(method, n0, k)
     pools = []

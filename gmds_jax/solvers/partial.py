@@ -3,7 +3,7 @@
 
 For each partiality bound λ (a fraction of μ(S) + μ(Q)), the maps f, g and the memberships
 m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
-  * memberships fixed: the weighted GMDS of eq. 43 (``gh._irls`` / ``gh.solve_gh`` with
+  * memberships fixed: the weighted GMDS of eq. 43 (``gh.irls`` / ``gh.solve_gh`` with
     ``Parts``), warm from the current maps and, after a new crisp part, fresh;
   * maps fixed: the membership problem of eq. 42, min over m of the max term under
     0 ≤ m ≤ 1 and the partiality constraint, by turns greedy crisp peeling (``_peel``) and
@@ -21,21 +21,21 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int
+import numpy as np
+from jaxtyping import Array, Bool, Float
 
-from ..problems import Sampled, pad_sampled, stack
-from .embedding import MeshPoints, field, place_at_vertices
-from .gh import (
-    GMDSOptions,
+from .._checks import finite_number, positive_int
+from ..objective import (
     Parts,
-    _irls,
-    _max_distortion,
     fuzzy_terms,
     interpolate,
     keep_better,
+    max_distortion,
     membership_terms,
-    solve_gh,
 )
+from ..problems import Sampled, pad_sampled, stack
+from .embedding import MeshPoints, best_placement_vertices, field, place_at_vertices
+from .gh import GMDSOptions, irls, solve_gh
 
 __all__ = [
     "PartialOptions",
@@ -44,7 +44,6 @@ __all__ = [
     "solve_partial_both",
     "salukwadze_scores",
     "fuzzy_distortion",
-    "nearest_sample",
     "project_partiality",
 ]
 
@@ -71,6 +70,26 @@ class PartialOptions:
     membership_step: float = 0.2
     rounding: bool = True
 
+    def __post_init__(self):
+        """Checked at construction (``ValueError`` naming the field); numbers stored as Python
+        int / float, so that equal options hash alike (one compiled program)."""
+        for name in ("alternations", "membership_steps"):
+            object.__setattr__(self, name, positive_int(getattr(self, name), name))
+        for name in ("crispness", "membership_p", "membership_step"):
+            object.__setattr__(self, name, finite_number(getattr(self, name), name))
+        if not isinstance(self.rounding, (bool, np.bool_)):
+            raise ValueError(f"rounding must be True or False, got {self.rounding!r}")
+        object.__setattr__(self, "rounding", bool(self.rounding))
+        if not self.crispness >= 1.0:
+            raise ValueError(
+                f"crispness (D / max diameter) must be >= 1 (Theorem 3), got {self.crispness}"
+            )
+        if not (self.membership_p >= 1.0 and self.membership_step > 0):
+            raise ValueError("membership_p must be >= 1 and membership_step > 0")
+
+
+jax.tree_util.register_static(PartialOptions)  # static data under jit / vmap, like GMDSOptions
+
 
 class ParetoSolution(eqx.Module):
     """The frontier at the given λ (L,): ε (½ max of eq. 43's terms, exact), the partiality
@@ -82,13 +101,7 @@ class ParetoSolution(eqx.Module):
     m_b: Float[Array, "L M"]
     f: MeshPoints  # faces (L, N), bary (L, N, 3)
     g: MeshPoints
-
-
-def nearest_sample(X: Sampled) -> Int[Array, " V"]:
-    """(V,) the sample nearest (geodesically) to each vertex: memberships extend from the
-    samples to the mesh piecewise constantly on the Voronoi cells, then barycentrically
-    inside the faces (the interpolation of §6.7)."""
-    return jnp.argmin(X.to_samples, axis=1).astype(jnp.int32)
+    converged: Bool[Array, " L"]  # the last alternation lowered ε by less than ``opts.tol``
 
 
 def _parts(m_a, m_b, near_a, near_b, D) -> Parts:
@@ -103,7 +116,7 @@ def fuzzy_distortion(
     if residuals is None:
         residuals = fuzzy_terms(A, B, f, g, None)[0]
     weighted, outs = membership_terms(residuals, A, B, f, g, parts)
-    return 0.5 * _max_distortion(*weighted, outs)
+    return 0.5 * max_distortion(*weighted, outs)
 
 
 def salukwadze_scores(sol: ParetoSolution, A: Sampled, B: Sampled):
@@ -234,13 +247,12 @@ def _relocate(pts: MeshPoints, X: Sampled, Y: Sampled, m_x, field_y) -> MeshPoin
     so the block steps alone would not bring such points back."""
     want = X.sample_geodesics()  # (n, n)
     to_images = field(Y, pts)  # (V, n)
-    w = X.measure * m_x**2
-    cost = ((to_images**2) @ w)[:, None] - 2.0 * to_images @ (
-        w * want
-    ).T  # (V, n), up to a constant per column
-    cost = jnp.where((Y.valid & (field_y >= 0.5))[:, None], cost, jnp.inf)
-    target = place_at_vertices(Y, jnp.argmin(cost, axis=0).astype(jnp.int32))
-    move = (m_x >= 0.5) & (interpolate(field_y, Y, pts) < 0.5) & jnp.any(jnp.isfinite(cost), axis=0)
+    allowed = Y.valid & (field_y >= 0.5)
+    target = place_at_vertices(
+        Y, best_placement_vertices(to_images, X.measure * m_x**2, want, allowed)
+    )
+    # No allowed vertex at all (an empty part): nothing moves.
+    move = (m_x >= 0.5) & (interpolate(field_y, Y, pts) < 0.5) & jnp.any(allowed)
     return MeshPoints(
         jnp.where(move, target.faces, pts.faces), jnp.where(move[:, None], target.bary, pts.bary)
     )
@@ -265,7 +277,9 @@ def solve_partial(
     dtype = A.geodesics.dtype
     lambdas = jnp.asarray(lambdas, dtype)
     n = A.n_samples
-    near_a, near_b = nearest_sample(A), nearest_sample(B)
+    # Memberships extend from the samples to the mesh piecewise constantly on the Voronoi
+    # cells, then barycentrically inside the faces (the interpolation of §6.7).
+    near_a, near_b = A.voronoi_cells(), B.voronoi_cells()
     D = jnp.asarray(popts.crispness, dtype) * jnp.maximum(A.diameter, B.diameter)
     weights = jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (
         A.area + B.area
@@ -287,14 +301,14 @@ def solve_partial(
         floor = 1.0 - lam
 
         def alternate(k, carry):
-            (f, g, m_a, m_b, _, eps), best = carry
+            (f, g, m_a, m_b, _, eps), best, _ = carry
             P = parts(m_a, m_b)
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
             # and, after a peeling (new parts) or when there are no maps yet, fresh.
             fresh_f, fresh_g = jax.lax.cond(
                 (k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g)
             )
-            warm_f, warm_g, _ = _irls(
+            (warm_f, warm_g, _), _ = irls(
                 A,
                 B,
                 _relocate(f, A, B, m_a, P.field_b),
@@ -330,19 +344,24 @@ def solve_partial(
                     jnp.minimum(eps, eps_crisp),
                 )
             state = (f, g, m_a, m_b, residuals, eps)
-            return state, keep_better(best, state)
+            return state, keep_better(best, state), best[-1]
 
-        _, best = jax.lax.fori_loop(0, popts.alternations, alternate, (best, best))
+        _, best, before_last = jax.lax.fori_loop(
+            0, popts.alternations, alternate, (best, best, best[-1])
+        )
         f, g, m_a, m_b, _, eps = best
-        return best, (eps, 1.0 - weights @ jnp.concatenate([m_a, m_b]), m_a, m_b, f, g)
+        # Converged at this λ: the last alternation lowered ε by less than tol (relative).
+        converged = jnp.isfinite(before_last) & (before_last - eps <= opts.tol * before_last)
+        partiality = 1.0 - weights @ jnp.concatenate([m_a, m_b])
+        return best, (eps, partiality, m_a, m_b, f, g, converged)
 
     # No maps yet: the first alternation's fresh solve provides them (ε = ∞ loses every test).
     f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
     start = candidate(f0, g0, jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype))[:-1] + (
         jnp.asarray(jnp.inf, dtype),
     )
-    _, (eps, partiality, m_a, m_b, f, g) = jax.lax.scan(frontier_point, start, lambdas)
-    return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g)
+    _, (eps, partiality, m_a, m_b, f, g, converged) = jax.lax.scan(frontier_point, start, lambdas)
+    return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g, converged)
 
 
 def solve_partial_both(
@@ -367,7 +386,7 @@ def solve_partial_both(
     )
     ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
     ba = ParetoSolution(
-        ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f
+        ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f, ba.converged
     )  # seen from (A, B)
     take = ba.epsilons < ab.epsilons  # (L,)
     return jax.tree.map(
