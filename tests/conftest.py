@@ -8,9 +8,11 @@ import pytest
 # The package's jaxtyping annotations (array dtypes and shapes, consistent dimension names
 # within a call) are checked by beartype in the tests: every gmds_jax module imported from
 # here on is decorated.  Python ints count as floats (PEP 484's numeric tower).
-jaxtyping.install_import_hook(
-    ["gmds_jax"], "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))"
-)
+# GMDS_JAX_TYPECHECK=0 turns the checks off (quicker everyday runs; CI keeps them on).
+if os.environ.get("GMDS_JAX_TYPECHECK", "1") != "0":
+    jaxtyping.install_import_hook(
+        ["gmds_jax"], "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))"
+    )
 
 # Strict dtype promotion: an implicit float32/float64 or int/float mix inside the library is
 # an error in the tests (Python scalars stay weakly typed).
