@@ -22,6 +22,12 @@ __all__ = [
     "correspondence",
     "with_bar",
     "composite",
+    "PartCase",
+    "EXTRA_KINDS",
+    "extra_part",
+    "missing_part",
+    "part_cases",
+    "in_part",
     "image_paths",
 ]
 
@@ -324,6 +330,211 @@ def composite(mask_a: np.ndarray, mask_b: np.ndarray, gap: int = 12, width: int 
         r, c = np.rint(p + t * (q - p)).astype(int)
         line[r, c] = True
     return out | ndimage.binary_dilation(line, iterations=max(width // 2, 1))
+
+
+#: the attached parts of ``extra_part``: a thin straight bar, a wider tapering blade, a thin
+#: curved arc (the paper's centaurs hold a spear, a sword and a whip, §6.7).
+EXTRA_KINDS = ("spear", "sword", "whip")
+
+#: width ranges in pixels (for silhouettes of 200-500 pixels).
+_WIDTHS = {"spear": (2.0, 5.0), "sword": (6.0, 12.0), "whip": (2.0, 4.0)}
+
+
+@dataclasses.dataclass(frozen=True)
+class PartCase:
+    """A silhouette with an extra part attached or a part removed, and the ground truth.
+
+    Attributes:
+      mask: (H, W) bool, the modified silhouette (one component).
+      base: (H, W) bool, the unmodified silhouette in the same frame.
+      part: (H, W) bool, the extra part (pixels of ``mask`` not in ``base``) or the missing
+        part (pixels of ``base`` not in ``mask``).
+      kind: one of ``EXTRA_KINDS`` or "missing".
+      width: the part's width at its base in pixels (0 for "missing").
+      length: the part's length along its centre line in pixels (0 for "missing").
+    """
+
+    mask: np.ndarray
+    base: np.ndarray
+    part: np.ndarray
+    kind: str
+    width: float = 0.0
+    length: float = 0.0
+
+    @property
+    def share(self) -> float:
+        """The part's area over the area of both silhouettes, ``mask`` and ``base`` (the
+        partiality λ at which partial similarity can leave exactly the part out, eq. 18)."""
+        return float(self.part.sum() / (self.mask.sum() + self.base.sum()))
+
+
+def _diameter(mask: np.ndarray) -> float:
+    """Largest Euclidean distance between two foreground pixels (pixels)."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.argwhere(mask).astype(float)
+    hull = pts[ConvexHull(pts).vertices]
+    return float(np.max(np.linalg.norm(hull[:, None] - hull[None], axis=-1)))
+
+
+def _stamp(shape, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(H, W) bool union of discs of ``radius`` (n,) around the points ``centre`` (n, 2) (row,
+    col), sampled densely along a centre line."""
+    out = np.zeros(shape, bool)
+    for (r, c), rad in zip(centre, radius):
+        r0, r1 = int(np.floor(r - rad)), int(np.ceil(r + rad)) + 1
+        c0, c1 = int(np.floor(c - rad)), int(np.ceil(c + rad)) + 1
+        rr, cc = np.mgrid[max(r0, 0) : min(r1, shape[0]), max(c0, 0) : min(c1, shape[1])]
+        out[rr, cc] |= (rr - r) ** 2 + (cc - c) ** 2 <= rad**2
+    return out
+
+
+def _crop(*masks: np.ndarray, margin: int = 4) -> list[np.ndarray]:
+    """The masks cropped to the bounding box of their union, plus ``margin`` pixels."""
+    ys, xs = np.nonzero(np.logical_or.reduce(masks))
+    r0, c0 = max(ys.min() - margin, 0), max(xs.min() - margin, 0)
+    return [m[r0 : ys.max() + margin + 1, c0 : xs.max() + margin + 1] for m in masks]
+
+
+def extra_part(
+    mask: np.ndarray,
+    kind: str = "spear",
+    *,
+    seed: int | np.random.Generator = 0,
+    width: float | None = None,
+    length_fraction: float | None = None,
+    max_tries: int = 500,
+) -> PartCase:
+    """``mask`` with a thin part attached at a random boundary point (on the body as well as
+    at extremities), pointing away from the shape within ±45° of the outward normal, and
+    touching the shape nowhere else (2 pixels clear of it beyond the attachment).
+
+    Args:
+      mask: (H, W) bool silhouette, one component.
+      kind: "spear" (straight bar), "sword" (wider blade tapering to half its width) or
+        "whip" (thin arc turning 60-150° along its length).
+      seed: random seed or generator (point, direction, width, length, curvature).
+      width: width in pixels at the attachment; default random in the kind's range
+        (spear 2-5, sword 6-12, whip 2-4 pixels).
+      length_fraction: length along the centre line over the shape's diameter; default
+        random in [0.2, 0.8].
+      max_tries: attachment points and directions tried before giving up.
+
+    Returns a ``PartCase`` (the part's ground truth: ``mask & ~base``), cropped with a margin.
+    """
+    from scipy import ndimage
+
+    if kind not in EXTRA_KINDS:
+        raise ValueError(f"kind must be one of {EXTRA_KINDS}, got {kind!r}")
+    base = np.asarray(mask, bool)
+    if base.sum() < 10 or ndimage.label(base)[1] != 1:
+        raise ValueError("extra_part needs a silhouette of one component (at least 10 pixels)")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    (base,) = _crop(base, margin=0)
+    diameter = _diameter(base)
+    w = float(width) if width is not None else rng.uniform(*_WIDTHS[kind])
+    frac = float(length_fraction) if length_fraction is not None else rng.uniform(0.2, 0.8)
+    if not w >= 1.0 or not 0.0 < frac <= 2.0:
+        raise ValueError(f"width must be >= 1 pixel and length_fraction in (0, 2], got {w}, {frac}")
+    length = frac * diameter
+    pad = int(np.ceil(length + w)) + 6
+    base = np.pad(base, pad)
+    # Outward normals from the gradient of the blurred silhouette.
+    smooth = ndimage.gaussian_filter(base.astype(float), sigma=max(2.0, 2 * w))
+    gr, gc = np.gradient(smooth)
+    boundary = np.argwhere(base & ~ndimage.binary_erosion(base))
+    clear = ndimage.binary_dilation(base, iterations=2)
+    step = 0.5
+    s = np.arange(-(w / 2 + 1.5), length + step, step)  # from just inside the shape
+    for _ in range(max_tries):
+        p = boundary[rng.integers(len(boundary))].astype(float)
+        normal = -np.array([gr[tuple(p.astype(int))], gc[tuple(p.astype(int))]])
+        if not np.linalg.norm(normal) > 1e-9:
+            continue
+        heading = np.arctan2(normal[0], normal[1]) + np.deg2rad(rng.uniform(-45, 45))
+        turn = np.deg2rad(rng.uniform(60, 150)) * rng.choice([-1, 1]) if kind == "whip" else 0.0
+        theta = heading + turn * np.clip(s, 0, None) / length  # constant curvature
+        direction = np.stack([np.sin(theta), np.cos(theta)], 1)
+        steps = np.cumsum(np.diff(s)[:, None] * direction[:-1], axis=0)  # arc-length integral
+        centre = p + s[0] * direction[0] + np.concatenate([np.zeros((1, 2)), steps])
+        taper = 1.0 - 0.5 * np.clip(s, 0, None) / length if kind == "sword" else 1.0
+        part = _stamp(base.shape, centre, np.broadcast_to(w / 2 * taper, s.shape)) & ~base
+        far = np.hypot(*(np.argwhere(part) - p).T) > w + 4  # beyond the attachment
+        if np.any(clear[tuple(np.argwhere(part)[far].T)]):
+            continue  # it would touch the shape again (or overlap it)
+        out = base | part
+        if ndimage.label(out)[1] != 1:
+            continue
+        out, base_c, part = _crop(out, base, part)
+        return PartCase(out, base_c, part, kind, width=w, length=length)
+    raise RuntimeError(f"no free direction for a {kind} found in {max_tries} tries")
+
+
+def missing_part(shape: ArticulatedShape, *, seed: int | np.random.Generator = 0) -> PartCase:
+    """``shape`` with a random limb cut off at its joint (with everything attached beyond it):
+    an occlusion.  The limb is any non-root part whose subtree holds 3-35 % of the area."""
+    from scipy import ndimage
+
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    parts = _PARTS[shape.class_name]
+    area = shape.mask.sum()
+    subtrees = []
+    for k in range(1, len(parts)):
+        members = {k}
+        for j in range(k + 1, len(parts)):  # parents come before their children
+            if parts[j].parent in members:
+                members.add(j)
+        cut = np.isin(shape.labels, sorted(members))
+        if 0.03 <= cut.sum() / area <= 0.35:
+            subtrees.append(cut)
+    if not subtrees:
+        raise ValueError(f"no limb of {shape.class_name!r} holds 3-35 % of its area")
+    cut = subtrees[rng.integers(len(subtrees))]
+    labels, n = ndimage.label(shape.mask & ~cut)
+    keep = labels == 1 + np.argmax(ndimage.sum(np.ones_like(labels), labels, range(1, n + 1)))
+    out, base, part = _crop(keep, shape.mask, shape.mask & ~keep)
+    return PartCase(out, base, part, "missing")
+
+
+def part_cases(
+    n: int,
+    *,
+    seed: int = 0,
+    bases=None,
+    kinds: tuple[str, ...] = (*EXTRA_KINDS, "missing"),
+    sizes: tuple[int, int] = (200, 500),
+):
+    """``n`` generated partial-similarity cases (a reproducible family: case k uses the
+    generator ``default_rng([seed, k])``), cycling through ``kinds``.
+
+    ``bases``: silhouettes (bool masks) to attach extra parts to; default the built-in
+    articulated classes posed at random at ``sizes`` pixels (their limbs are what "missing"
+    cuts off, so "missing" needs the default bases).  Yields ``PartCase``s."""
+    for k in range(n):
+        rng = np.random.default_rng([seed, k])
+        kind = kinds[k % len(kinds)]
+        if bases is None:
+            name = CLASSES[rng.integers(len(CLASSES))]
+            art = articulated_shape(name, seed=rng, size=int(rng.integers(*sizes)))
+            base = art.mask
+        else:
+            if kind == "missing":
+                raise ValueError("kind 'missing' needs the built-in articulated bases")
+            base = np.asarray(bases[rng.integers(len(bases))], bool)
+        yield missing_part(art, seed=rng) if kind == "missing" else extra_part(base, kind, seed=rng)
+
+
+def in_part(case: PartCase, points: np.ndarray) -> np.ndarray:
+    """(n,) bool: which of the ``points`` (n, 2) xy pixel coordinates of a shape loaded from
+    ``case.mask`` (or ``case.base`` for a missing part) lie in ``case.part``: each point takes
+    the label of its nearest pixel of the silhouette (boundary vertices lie between pixels)."""
+    from scipy import ndimage
+
+    silhouette = case.base if case.kind == "missing" else case.mask
+    _, (ri, ci) = ndimage.distance_transform_edt(~silhouette, return_indices=True)
+    r = np.clip(np.rint(points[:, 1]).astype(int), 0, silhouette.shape[0] - 1)
+    c = np.clip(np.rint(points[:, 0]).astype(int), 0, silhouette.shape[1] - 1)
+    return case.part[ri[r, c], ci[r, c]]
 
 
 def image_paths(folder: str | os.PathLike) -> list[str]:

@@ -18,6 +18,13 @@ if os.environ.get("GMDS_JAX_TYPECHECK", "1") != "0":
 # an error in the tests (Python scalars stay weakly typed).
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
+import gmds_jax  # noqa: E402  (after the hook, so that its modules are checked)
+
+# Every compiled program goes to the persistent cache, the small ones of eager calls too (the
+# library keeps only those that took over 0.2 s to compile): a second run compiles little.
+if gmds_jax.COMPILATION_CACHE:
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _caches_in_temporary_folders(tmp_path_factory):

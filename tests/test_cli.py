@@ -12,24 +12,19 @@ from gmds_jax import datasets
 from gmds_jax.cli import main
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["--help"],
-        ["shape", "--help"],
-        ["demo", "--help"],
-        ["compare", "--help"],
-        ["matrix", "--help"],
-        ["correspond", "--help"],
-        ["partial", "--help"],
-        ["evaluate", "--help"],
-    ],
-)
-def test_help(args):
+def test_the_entry_point_runs():
     out = subprocess.run(
-        [sys.executable, "-m", "gmds_jax", *args], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "gmds_jax", "--help"], capture_output=True, text=True, check=True
     )
     assert "usage: gmds-jax" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "command", ["shape", "demo", "compare", "matrix", "correspond", "partial", "evaluate"]
+)
+def test_help(command, capsys):
+    assert main([command, "--help"]) == 0
+    assert f"usage: gmds-jax {command}" in capsys.readouterr().out
 
 
 def test_shape_command_writes_a_plot(tmp_path, capsys):
@@ -101,7 +96,8 @@ def image_folder(tmp_path_factory):
 
 def test_compare_json_has_the_contract_keys(image_folder, capsys):
     a, b = image_folder / "a_quad0.png", image_folder / "c_antler.png"
-    assert main(["compare", str(a), str(b), "--json", "--n-vertices", "450"]) == 0
+    small = ["--n-vertices", "300", "--n-samples", "20"]
+    assert main(["compare", str(a), str(b), "--json", *small]) == 0
     info = json.loads(capsys.readouterr().out)
     assert {"gromov_hausdorff", "canonical_forms", "salukwadze", "seconds"} <= set(info)
     assert (
@@ -125,7 +121,9 @@ def test_partial_command_writes_frontier_figure(image_folder, tmp_path, capsys):
                 "--plot",
                 str(fig),
                 "--n-vertices",
-                "450",
+                "300",
+                "--n-samples",
+                "20",
                 "--lambdas",
                 "0",
                 "0.1",

@@ -124,10 +124,6 @@ def test_deformable_refuses_other_geodesics():
         gj.Deformable(shape)
 
 
-def _central_difference(fn, X, direction, h=1e-6):
-    return (float(fn(X + h * direction)) - float(fn(X - h * direction))) / (2 * h)
-
-
 @pytest.mark.parametrize("pair", [(0, 1), pytest.param((2, 3), marks=pytest.mark.slow)])
 def test_gradient_to_vertices_at_fixed_maps_matches_finite_differences(stars, pair):
     """Vertex positions → exact geodesics, areas, measure → distortions of fixed maps."""
@@ -137,14 +133,22 @@ def test_gradient_to_vertices_at_fixed_maps_matches_finite_differences(stars, pa
         result = jax.jit(gj.solve_pair)(A, B, opts)
         move = gj.Deformable(A)
         rng = np.random.default_rng(pair[0])
-        for name in ("distance", "stress", "lp_distance"):
-            value = jax.jit(lambda X: getattr(gj.evaluate_pair(move(X), B, result, opts), name))
-            grad = np.asarray(jax.jit(jax.grad(value))(A.vertices))
-            assert np.all(np.isfinite(grad)) and np.abs(grad).max() > 0
-            for _ in range(3):
-                d = rng.normal(size=grad.shape)
-                fd = _central_difference(value, A.vertices, d)
-                assert abs(np.sum(grad * d) - fd) <= 1e-3 * abs(fd), (name, fd, np.sum(grad * d))
+        names = ("distance", "stress", "lp_distance")
+
+        @jax.jit
+        def values(X):
+            moved = gj.evaluate_pair(move(X), B, result, opts)
+            return jnp.stack([getattr(moved, name) for name in names])
+
+        grads = np.asarray(jax.jit(jax.jacrev(values))(A.vertices))  # (3, V, 2)
+        assert np.all(np.isfinite(grads)) and np.all(np.abs(grads).max(axis=(1, 2)) > 0)
+        h = 1e-6
+        for _ in range(3):
+            d = rng.normal(size=A.vertices.shape)
+            fd = np.asarray(values(A.vertices + h * d)) - np.asarray(values(A.vertices - h * d))
+            fd = fd / (2 * h)
+            directional = np.sum(grads * d, axis=(1, 2))
+            assert np.all(np.abs(directional - fd) <= 1e-3 * np.abs(fd)), (names, fd, directional)
 
 
 @pytest.mark.slow

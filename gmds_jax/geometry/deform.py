@@ -112,7 +112,7 @@ class Deformable(eqx.Module):
             np.argmin(np.asarray(template.to_samples), axis=1).astype(np.int32)
         )
         again = np.asarray(
-            straight_geodesics(jnp.asarray(x), self.straight, self.corners), np.float64
+            jax.jit(straight_geodesics)(jnp.asarray(x), self.straight, self.corners), np.float64
         )
         err = np.max(np.abs(again - D))
         if not err <= 100 * tol:
@@ -127,14 +127,20 @@ class Deformable(eqx.Module):
         vertices = jnp.asarray(vertices, A.vertices.dtype)
         if vertices.shape != A.vertices.shape:
             raise ValueError(f"vertices have shape {vertices.shape}, expected {A.vertices.shape}")
-        D = straight_geodesics(vertices, self.straight, self.corners)
-        areas = _vertex_areas(vertices, A.faces)
-        cell_areas = jax.ops.segment_sum(areas, self.cells, A.n_samples)
-        to_samples = D[:, A.samples]
-        area = jnp.sum(areas)
-        balls = jax.lax.stop_gradient(_balls(to_samples, areas / area))  # initialisation only
-        return dataclasses.replace(
-            A, vertices=vertices, geodesics=D, areas=areas, to_samples=to_samples,
-            measure=cell_areas / jnp.sum(cell_areas), area=area, diameter=jnp.max(D),
-            ball_distances=balls[0], ball_area=balls[1], ball_moment=balls[2],
-        )  # fmt: skip
+        return _moved(A, self.straight, self.corners, self.cells, vertices)
+
+
+@jax.jit  # one program per shape size (eager, the min-plus products dispatch op by op)
+def _moved(A: Sampled, straight, corners, cells, vertices) -> Sampled:
+    """``A`` with its vertices moved and everything that depends on them recomputed."""
+    D = straight_geodesics(vertices, straight, corners)
+    areas = _vertex_areas(vertices, A.faces)
+    cell_areas = jax.ops.segment_sum(areas, cells, A.n_samples)
+    to_samples = D[:, A.samples]
+    area = jnp.sum(areas)
+    balls = jax.lax.stop_gradient(_balls(to_samples, areas / area))  # initialisation only
+    return dataclasses.replace(
+        A, vertices=vertices, geodesics=D, areas=areas, to_samples=to_samples,
+        measure=cell_areas / jnp.sum(cell_areas), area=area, diameter=jnp.max(D),
+        ball_distances=balls[0], ball_area=balls[1], ball_moment=balls[2],
+    )  # fmt: skip

@@ -22,6 +22,8 @@ is exact against a one-point space.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -44,6 +46,7 @@ def _distance_profiles(table, grid: int):
     return jnp.minimum(k - left, right - k)
 
 
+@functools.partial(jax.jit, static_argnames="grid")  # eager, the grid scan dispatches per step
 def gh_lower_bound(
     table_x: Float[Array, "n n"], table_y: Float[Array, "m m"], grid: int = GRID
 ) -> Float[Array, ""]:

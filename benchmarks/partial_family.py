@@ -1,0 +1,165 @@
+"""Partial similarity on the generated extra-part / missing-part family (``datasets.part_cases``),
+against POT's partial Gromov-Wasserstein on the same samples, in the same run.
+
+    python benchmarks/partial_family.py [--cases 100] [--seed 0] [--n-vertices 800]
+                                        [--n-samples 50] [--figure cases.png] [--no-pot]
+
+Case k of seed s is ``next(part_cases(1, ...))`` with generator ``default_rng([s, k])``: a
+built-in articulated silhouette (200-500 px) with a spear, sword or whip attached at a random
+boundary point, or with a limb cut off at its joint (kinds in turn).  a = the unmodified
+silhouette, b = the modified one; both loaded at ``--n-vertices`` and kept in pixel units.
+The part's samples are those ``datasets.in_part`` labels (b's for an extra part, a's for a
+missing one); "the rest" are all other samples of both shapes.
+
+Measured per case, at the Salukwadze point of ``gj.partial_similarity(a, b, lambdas=...)``
+with λ ∈ {0, share/2, share, share + 0.02, 0.1, 0.2, 0.3} (sorted; share = the part's area
+over μ(a) + μ(b), ``PartCase.share``; one compile for every case):
+  * part membership: mean membership of the part's samples (target ≤ 0.3: left out);
+  * rest membership: mean membership of the other samples (target ≥ 0.8: kept);
+  * ε(share + 0.02) / ε(0) (target ≤ 0.15).
+POT (``ot.gromov.partial_gromov_wasserstein``, square loss, Voronoi measures of unit mass on
+each side, transported mass m = 1 − part's fraction of its own shape): the transported fraction
+of the part samples' mass (0 = left out) and of the rest, the analogue of the memberships.
+Each target's share of cases is printed, with the per-kind breakdown and the seed list.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+import gmds_jax as gj
+from gmds_jax import datasets
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cases", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-vertices", type=int, default=800)
+    parser.add_argument("--n-samples", type=int, default=50)
+    parser.add_argument("--figure", default=None, help="save the first 12 cases' parts here")
+    parser.add_argument("--no-pot", action="store_true")
+    args = parser.parse_args()
+    if not args.no_pot:
+        import ot
+
+    rows, shown = [], []
+    start = time.perf_counter()
+    for k, case in enumerate(datasets.part_cases(args.cases, seed=args.seed)):
+        a = gj.load_shape(case.base, n_vertices=args.n_vertices)
+        b = gj.load_shape(case.mask, n_vertices=args.n_vertices)
+        s = case.share
+        lambdas = sorted({0.0, s / 2, s, s + 0.02, 0.1, 0.2, 0.3})
+        while len(lambdas) < 7:  # one λ count: one compile
+            lambdas.append(lambdas[-1] + 0.05)
+        lambdas = sorted(lambdas)
+        res = gj.partial_similarity(a, b, lambdas=lambdas, n_samples=args.n_samples)
+        on_b = case.kind != "missing"
+        part_a = np.zeros(args.n_samples, bool) if on_b else datasets.in_part(case, res.points_a)
+        part_b = datasets.in_part(case, res.points_b) if on_b else np.zeros(args.n_samples, bool)
+        m_a, m_b = np.asarray(res.membership_a), np.asarray(res.membership_b)
+        m_part = np.r_[m_a[part_a], m_b[part_b]]
+        m_rest = np.r_[m_a[~part_a], m_b[~part_b]]
+        eps = np.asarray(res.epsilons)
+        ratio = float(eps[lambdas.index(s + 0.02)] / eps[0]) if eps[0] > 0 else 0.0
+        row = dict(
+            k=k, kind=case.kind, share=s, n_part=int(m_part.size), part=float(m_part.mean()) if m_part.size else np.nan,
+            rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
+        )  # fmt: skip
+        if not args.no_pot:
+            A, B = gj.sampled(a, args.n_samples), gj.sampled(b, args.n_samples)
+            p, q = np.asarray(A.measure, np.float64), np.asarray(B.measure, np.float64)
+            own = case.part.sum() / (case.mask.sum() if on_b else case.base.sum())
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                T = ot.gromov.partial_gromov_wasserstein(
+                    np.asarray(A.sample_geodesics(), np.float64),
+                    np.asarray(B.sample_geodesics(), np.float64), p, q, m=1.0 - own,
+                )  # fmt: skip
+            pa = datasets.in_part(case, np.asarray(A.vertices)[np.asarray(A.samples)])
+            pb = datasets.in_part(case, np.asarray(B.vertices)[np.asarray(B.samples)])
+            pa, pb = (pa & ~on_b), (pb & on_b)
+            kept_a, kept_b = T.sum(1) / p, T.sum(0) / q
+            w_part = np.r_[p[pa], q[pb]]
+            row["pot_part"] = (
+                float(np.r_[kept_a[pa], kept_b[pb]] @ w_part / w_part.sum())
+                if w_part.size
+                else np.nan
+            )
+            w_rest = np.r_[p[~pa], q[~pb]]
+            row["pot_rest"] = float(np.r_[kept_a[~pa], kept_b[~pb]] @ w_rest / w_rest.sum())
+        rows.append(row)
+        if len(shown) < 12:
+            shown.append((case, res, part_a, part_b))
+        print(
+            f"case {k:3d} {case.kind:8s} share {s:.3f}  part {row['part']:.2f}  rest "
+            f"{row['rest']:.2f}  eps ratio {ratio:.2f}"
+            + (
+                ""
+                if args.no_pot
+                else f"  POT part {row['pot_part']:.2f} rest {row['pot_rest']:.2f}"
+            ),
+            flush=True,
+        )
+    seconds = time.perf_counter() - start
+
+    def share_of(values, test):
+        values = np.asarray(values, float)
+        ok = values[np.isfinite(values)]
+        return f"{np.mean(test(ok)):.0%} of {ok.size}"
+
+    print(f"\n{len(rows)} cases (seed {args.seed}, cases 0-{len(rows) - 1}), {seconds:.0f} s")
+    for kind in (*datasets.EXTRA_KINDS, "missing", "all"):
+        sel = [r for r in rows if kind in ("all", r["kind"])]
+        if not sel:
+            continue
+        line = (
+            f"{kind:8s} part ≤ 0.3: {share_of([r['part'] for r in sel], lambda x: x <= 0.3)}; "
+            f"rest ≥ 0.8: {share_of([r['rest'] for r in sel], lambda x: x >= 0.8)}; "
+            f"ε ratio ≤ 0.15: {share_of([r['ratio'] for r in sel], lambda x: x <= 0.15)}; "
+            f"median part {np.nanmedian([r['part'] for r in sel]):.2f}, "
+            f"rest {np.median([r['rest'] for r in sel]):.2f}, "
+            f"ratio {np.median([r['ratio'] for r in sel]):.2f}"
+        )
+        if not args.no_pot:
+            line += (
+                f" | POT part ≤ 0.3: {share_of([r['pot_part'] for r in sel], lambda x: x <= 0.3)},"
+                f" rest ≥ 0.8: {share_of([r['pot_rest'] for r in sel], lambda x: x >= 0.8)}"
+            )
+        print(line)
+    if args.figure:
+        _figure(shown, args.figure)
+
+
+def _figure(shown, path) -> None:
+    """Each case's modified shape with its samples coloured by membership (black = left
+    out) over the ground-truth part (red)."""
+    from gmds_jax.plot import _pyplot, save_figure
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 4, figsize=(16, 12))
+    for ax, (case, res, part_a, part_b) in zip(axes.ravel(), shown):
+        on_b = case.kind != "missing"
+        silhouette = case.mask if on_b else case.base
+        img = np.ones(silhouette.shape + (3,))
+        img[silhouette] = 0.8
+        img[case.part] = (1.0, 0.55, 0.55)
+        ax.imshow(img)
+        pts = np.asarray(res.points_b if on_b else res.points_a)
+        m = np.asarray(res.membership_b if on_b else res.membership_a)
+        ax.scatter(pts[:, 0], pts[:, 1], c=m, cmap="viridis", vmin=0, vmax=1, s=22, edgecolors="k")
+        ax.contour(case.part, levels=[0.5], colors="red", linewidths=1.0)
+        ax.set_title(f"{case.kind}: share {case.share:.3f}, d_S {float(res.salukwadze):.3f}")
+        ax.axis("off")
+    for ax in axes.ravel()[len(shown) :]:
+        ax.axis("off")
+    save_figure(fig, path)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
