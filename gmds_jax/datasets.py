@@ -186,7 +186,7 @@ def articulated_shape(
 
     if class_name not in _PARTS:
         raise ValueError(f"unknown class {class_name!r}; choose from {CLASSES}")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)  # a Generator passes through
     parts = _PARTS[class_name]
     outlines = [_part_outline(p, neck if p.parent >= 0 else 1.0) for p in parts]
     # One pixel scale per class (from the rest pose), so all poses are isometric part by part.
@@ -309,13 +309,7 @@ def composite(mask_a: np.ndarray, mask_b: np.ndarray, gap: int = 12, width: int 
     centaur, Fig. 5, in spirit: partially similar to each component)."""
     from scipy import ndimage
 
-    def crop(m):
-        ys, xs = np.nonzero(m)
-        if len(ys) == 0:
-            raise ValueError("empty mask")
-        return np.asarray(m, bool)[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
-
-    a, b = crop(mask_a), crop(mask_b)
+    (a,), (b,) = (_crop(np.asarray(m, bool), margin=0) for m in (mask_a, mask_b))
     margin = width + 2
     H = max(a.shape[0], b.shape[0]) + 2 * margin
     out = np.zeros((H, a.shape[1] + b.shape[1] + gap + 2 * margin), bool)
@@ -392,6 +386,8 @@ def _stamp(shape, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
 def _crop(*masks: np.ndarray, margin: int = 4) -> list[np.ndarray]:
     """The masks cropped to the bounding box of their union, plus ``margin`` pixels."""
     ys, xs = np.nonzero(np.logical_or.reduce(masks))
+    if len(ys) == 0:
+        raise ValueError("empty mask")
     r0, c0 = max(ys.min() - margin, 0), max(xs.min() - margin, 0)
     return [m[r0 : ys.max() + margin + 1, c0 : xs.max() + margin + 1] for m in masks]
 
@@ -429,7 +425,7 @@ def extra_part(
     base = np.asarray(mask, bool)
     if base.sum() < 10 or ndimage.label(base)[1] != 1:
         raise ValueError("extra_part needs a silhouette of one component (at least 10 pixels)")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)  # a Generator passes through
     (base,) = _crop(base, margin=0)
     diameter = _diameter(base)
     w = float(width) if width is not None else rng.uniform(*_WIDTHS[kind])
@@ -475,7 +471,7 @@ def missing_part(shape: ArticulatedShape, *, seed: int | np.random.Generator = 0
     an occlusion.  The limb is any non-root part whose subtree holds 3-35 % of the area."""
     from scipy import ndimage
 
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)  # a Generator passes through
     parts = _PARTS[shape.class_name]
     area = shape.mask.sum()
     subtrees = []
