@@ -9,7 +9,10 @@ built-in articulated silhouette (200-500 px) with a spear, sword or whip attache
 boundary point, or with a limb cut off at its joint (kinds in turn).  a = the unmodified
 silhouette, b = the modified one; both loaded at ``--n-vertices`` and kept in pixel units.
 The part's samples are those ``datasets.in_part`` labels (b's for an extra part, a's for a
-missing one); "the rest" are all other samples of both shapes.
+missing one); "the rest" are all other samples of both shapes.  A missing limb with twins
+(``PartCase.twins``: the other arm, another of the star's rays) is found when the solver leaves
+out the limb or a twin of it (leaving out the other arm is an equally exact answer): "part" is
+the lowest of their mean memberships, "strict" the cut limb's own (printed for "missing").
 
 Measured per case, at the Salukwadze point of ``gj.partial_similarity(a, b, lambdas=...)``
 with λ ∈ {0, share/2, share, share + 0.02, 0.1, 0.2, 0.3} (sorted; share = the part's area
@@ -59,16 +62,21 @@ def main() -> None:
         lambdas = sorted(lambdas)
         res = gj.partial_similarity(a, b, lambdas=lambdas, n_samples=args.n_samples)
         on_b = case.kind != "missing"
-        part_a = np.zeros(args.n_samples, bool) if on_b else datasets.in_part(case, res.points_a)
-        part_b = datasets.in_part(case, res.points_b) if on_b else np.zeros(args.n_samples, bool)
         m_a, m_b = np.asarray(res.membership_a), np.asarray(res.membership_b)
+        none = np.zeros(args.n_samples, bool)
+        if on_b:
+            part_a, part_b, strict = none, datasets.in_part(case, res.points_b), np.nan
+        else:  # the cut limb or the twin of it that the solver left out (the least kept)
+            regions = [datasets.in_part(case, res.points_a, r) for r in (case.part, *case.twins)]
+            kept = [m_a[r].mean() if r.any() else np.inf for r in regions]
+            part_a, part_b, strict = regions[int(np.argmin(kept))], none, kept[0]
         m_part = np.r_[m_a[part_a], m_b[part_b]]
         m_rest = np.r_[m_a[~part_a], m_b[~part_b]]
         eps = np.asarray(res.epsilons)
         ratio = float(eps[lambdas.index(s + 0.02)] / eps[0]) if eps[0] > 0 else 0.0
         row = dict(
             k=k, kind=case.kind, share=s, n_part=int(m_part.size), part=float(m_part.mean()) if m_part.size else np.nan,
-            rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
+            strict=float(strict), rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
         )  # fmt: skip
         if not args.no_pot:
             A, B = gj.sampled(a, args.n_samples), gj.sampled(b, args.n_samples)
@@ -80,10 +88,15 @@ def main() -> None:
                     np.asarray(A.sample_geodesics(), np.float64),
                     np.asarray(B.sample_geodesics(), np.float64), p, q, m=1.0 - own,
                 )  # fmt: skip
-            pa = datasets.in_part(case, np.asarray(A.vertices)[np.asarray(A.samples)])
-            pb = datasets.in_part(case, np.asarray(B.vertices)[np.asarray(B.samples)])
-            pa, pb = (pa & ~on_b), (pb & on_b)
             kept_a, kept_b = T.sum(1) / p, T.sum(0) / q
+            xy_a = np.asarray(A.vertices)[np.asarray(A.samples)]
+            xy_b = np.asarray(B.vertices)[np.asarray(B.samples)]
+            pa, pb = np.zeros(len(p), bool), np.zeros(len(q), bool)
+            if on_b:
+                pb = datasets.in_part(case, xy_b)
+            else:  # as for GMDS: the cut limb or the twin that POT left out
+                regions = [datasets.in_part(case, xy_a, r) for r in (case.part, *case.twins)]
+                pa = min(regions, key=lambda r: kept_a[r] @ p[r] / p[r].sum() if r.any() else 2)
             w_part = np.r_[p[pa], q[pb]]
             row["pot_part"] = (
                 float(np.r_[kept_a[pa], kept_b[pb]] @ w_part / w_part.sum())
@@ -130,6 +143,8 @@ def main() -> None:
                 f" | POT part ≤ 0.3: {share_of([r['pot_part'] for r in sel], lambda x: x <= 0.3)},"
                 f" rest ≥ 0.8: {share_of([r['pot_rest'] for r in sel], lambda x: x >= 0.8)}"
             )
+        if kind == "missing":
+            line += f" | strict (the cut limb itself) ≤ 0.3: {share_of([r['strict'] for r in sel], lambda x: x <= 0.3)}"
         print(line)
     if args.figure:
         _figure(shown, args.figure)
@@ -137,7 +152,7 @@ def main() -> None:
 
 def _figure(shown, path) -> None:
     """Each case's modified shape with its samples coloured by membership (black = left
-    out) over the ground-truth part (red)."""
+    out) over the ground-truth part (red; a missing limb's twins dashed orange)."""
     from gmds_jax.plot import _pyplot, save_figure
 
     plt = _pyplot()
@@ -153,6 +168,8 @@ def _figure(shown, path) -> None:
         m = np.asarray(res.membership_b if on_b else res.membership_a)
         ax.scatter(pts[:, 0], pts[:, 1], c=m, cmap="viridis", vmin=0, vmax=1, s=22, edgecolors="k")
         ax.contour(case.part, levels=[0.5], colors="red", linewidths=1.0)
+        for twin in case.twins:  # equally exact answers for a missing limb
+            ax.contour(twin, levels=[0.5], colors="darkorange", linewidths=1.0, linestyles="--")
         ax.set_title(f"{case.kind}: share {case.share:.3f}, d_S {float(res.salukwadze):.3f}")
         ax.axis("off")
     for ax in axes.ravel()[len(shown) :]:

@@ -346,6 +346,9 @@ class PartCase:
       kind: one of ``EXTRA_KINDS`` or "missing".
       width: the part's width at its base in pixels (0 for "missing").
       length: the part's length along its centre line in pixels (0 for "missing").
+      twins: for "missing", (H, W) bool masks of the base's other limbs that are intrinsically
+        the same as the cut one (the same parts, hanging at the same place of the same
+        parent, e.g. the other arm): leaving out a twin instead is an equally exact answer.
     """
 
     mask: np.ndarray
@@ -354,6 +357,7 @@ class PartCase:
     kind: str
     width: float = 0.0
     length: float = 0.0
+    twins: tuple[np.ndarray, ...] = ()
 
     @property
     def share(self) -> float:
@@ -468,28 +472,46 @@ def extra_part(
 
 def missing_part(shape: ArticulatedShape, *, seed: int | np.random.Generator = 0) -> PartCase:
     """``shape`` with a random limb cut off at its joint (with everything attached beyond it):
-    an occlusion.  The limb is any non-root part whose subtree holds 3-35 % of the area."""
+    an occlusion.  The limb is any non-root part whose subtree holds 3-35 % of the area; its
+    twins (``PartCase.twins``) are the other subtrees of the same parts hanging at the same
+    places (mirrored) of the same chain of parts from the root."""
     from scipy import ndimage
 
     rng = np.random.default_rng(seed)  # a Generator passes through
     parts = _PARTS[shape.class_name]
     area = shape.mask.sum()
-    subtrees = []
+    subtrees = {}  # root part → (member parts, pixels)
     for k in range(1, len(parts)):
-        members = {k}
+        members = [k]
         for j in range(k + 1, len(parts)):  # parents come before their children
             if parts[j].parent in members:
-                members.add(j)
-        cut = np.isin(shape.labels, sorted(members))
-        if 0.03 <= cut.sum() / area <= 0.35:
-            subtrees.append(cut)
-    if not subtrees:
+                members.append(j)
+        subtrees[k] = members, np.isin(shape.labels, members)
+
+    def dims(p: _Part):
+        return p.length, p.width, p.attach, abs(p.offset)  # the offset's side mirrored
+
+    def signature(k):
+        """The subtree's intrinsic description: its parts (size, where each hangs, its parent
+        within the subtree) and the chain of parts from its parent up to the root."""
+        members, chain, j = subtrees[k][0], [], parts[k].parent
+        while j > 0:
+            chain.append(dims(parts[j]))
+            j = parts[j].parent
+        rows = [(*dims(parts[j]), members.index(parts[j].parent) if i else -1)
+                for i, j in enumerate(members)]  # fmt: skip
+        return tuple(chain), tuple(rows)
+
+    limbs = [k for k, (_, cut) in subtrees.items() if 0.03 <= cut.sum() / area <= 0.35]
+    if not limbs:
         raise ValueError(f"no limb of {shape.class_name!r} holds 3-35 % of its area")
-    cut = subtrees[rng.integers(len(subtrees))]
+    k = limbs[rng.integers(len(limbs))]
+    cut = subtrees[k][1]
+    twins = [subtrees[j][1] for j in subtrees if j != k and signature(j) == signature(k)]
     labels, n = ndimage.label(shape.mask & ~cut)
     keep = labels == 1 + np.argmax(ndimage.sum(np.ones_like(labels), labels, range(1, n + 1)))
-    out, base, part = _crop(keep, shape.mask, shape.mask & ~keep)
-    return PartCase(out, base, part, "missing")
+    out, base, part, *twins = _crop(keep, shape.mask, shape.mask & ~keep, *twins)
+    return PartCase(out, base, part, "missing", twins=tuple(twins))
 
 
 def part_cases(
@@ -520,17 +542,18 @@ def part_cases(
         yield missing_part(art, seed=rng) if kind == "missing" else extra_part(base, kind, seed=rng)
 
 
-def in_part(case: PartCase, points: np.ndarray) -> np.ndarray:
+def in_part(case: PartCase, points: np.ndarray, part: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: which of the ``points`` (n, 2) xy pixel coordinates of a shape loaded from
-    ``case.mask`` (or ``case.base`` for a missing part) lie in ``case.part``: each point takes
-    the label of its nearest pixel of the silhouette (boundary vertices lie between pixels)."""
+    ``case.mask`` (or ``case.base`` for a missing part) lie in ``case.part`` (or in ``part``,
+    e.g. one of ``case.twins``): each point takes the label of its nearest pixel of the
+    silhouette (boundary vertices lie between pixels)."""
     from scipy import ndimage
 
     silhouette = case.base if case.kind == "missing" else case.mask
     _, (ri, ci) = ndimage.distance_transform_edt(~silhouette, return_indices=True)
     r = np.clip(np.rint(points[:, 1]).astype(int), 0, silhouette.shape[0] - 1)
     c = np.clip(np.rint(points[:, 0]).astype(int), 0, silhouette.shape[1] - 1)
-    return case.part[ri[r, c], ci[r, c]]
+    return (case.part if part is None else part)[ri[r, c], ci[r, c]]
 
 
 def image_paths(folder: str | os.PathLike) -> list[str]:

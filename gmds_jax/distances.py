@@ -482,7 +482,7 @@ def _solve_partial_result(
 
 def partial_similarity(
     a, b, *, lambdas=DEFAULT_LAMBDAS, n_samples: int = 50, delta: float = 0.5, loss: str = "linf",
-    alternations: int = 4, crispness: float = 1.0, **options,
+    alternations: int = 4, crispness: float = 1.0, ranked_start: float = 0.05, **options,
 ) -> ParetoResult:  # fmt: skip
     """Fuzzy partial similarity (§4.3, §6.7, Algorithm 3): the Pareto frontier ε(λ) of the
     fuzzy Gromov-Hausdorff distortion against partiality, and the Salukwadze distance (eq. 14,
@@ -493,8 +493,10 @@ def partial_similarity(
       lambdas: partiality bounds, fractions of μ(a) + μ(b) in [0, 1] (sorted; one compile for
         the whole sweep whatever the values, for a given count).
       n_samples: samples per shape.  delta: crisp-part threshold (eq. 24).
-      alternations, crispness: ``PartialOptions`` (maps/membership alternations per λ; D as a
-        multiple of the larger diameter, ≥ 1, larger gives crisper parts).
+      alternations, crispness, ranked_start: ``PartialOptions`` (maps/membership alternations
+        per λ; D as a multiple of the larger diameter, ≥ 1, larger gives crisper parts; the
+        robust scale, a fraction of the larger diameter, of the maps whose residuals rank the
+        samples for a starting part at every λ, 0 = off).
       loss, **options: the GMDS options of ``gromov_hausdorff`` for the map steps.
 
     Returns a ``ParetoResult``; the memberships and maps are reported at the frontier point
@@ -505,7 +507,9 @@ def partial_similarity(
     if not 0.0 < delta <= 1.0:
         raise ValueError(f"delta must be in (0, 1], got {delta}")
     lam = check_lambdas(lambdas)
-    popts = partial_options(alternations=alternations, crispness=crispness)
+    popts = partial_options(
+        alternations=alternations, crispness=crispness, ranked_start=ranked_start
+    )
     opts = gmds_options(loss, **options)
     check_dtypes(a, b)
     A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)

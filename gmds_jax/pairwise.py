@@ -384,7 +384,11 @@ def pairwise_distances(
     if kind == "partial":
         lambdas = check_lambdas(options.pop("lambdas", DEFAULT_LAMBDAS))
         popts = partial_options(
-            **{k: options.pop(k) for k in ("alternations", "crispness") if k in options}
+            **{
+                k: options.pop(k)
+                for k in ("alternations", "crispness", "ranked_start")
+                if k in options
+            }
         )
     # nothing is silently ignored
     if kind == "cf" and (options or loss is not None or distance is not None or lower_bounds):

@@ -27,6 +27,7 @@ __all__ = [
     "StackedGeodesics",
     "sampled",
     "pad_sampled",
+    "rescaled",
     "stack_padded",
     "bucket_size",
     "stack",
@@ -244,6 +245,19 @@ def _padding_for(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> d
             f"cannot pad (V={V}, F={F}, W={W}) down to ({n_vertices}, {n_faces}, {fan_width})"
         )
     return _padding(n_vertices - V, n_faces - F, fan_width - W)
+
+
+def rescaled(x: Sampled, c) -> Sampled:
+    """The shape scaled by ``c`` > 0 (lengths × c, areas × c²; the mesh and the samples
+    unchanged): GMDS maps of two shapes scaled alike are the maps of the shapes themselves,
+    so a loss with an absolute scale (``GemanMcClure(eps)``) can be used relative to a
+    diameter.  Needs plain (V, V) geodesics."""
+    if isinstance(x.geodesics, StackedGeodesics):
+        raise TypeError("rescaled needs a shape's own (V, V) geodesics, not a stack view")
+    lengths = ("vertices", "geodesics", "to_samples", "diameter", "ball_distances", "ball_moment")
+    out = {name: getattr(x, name) * c for name in lengths}
+    out.update(areas=x.areas * c**2, area=x.area * c**2)
+    return eqx.tree_at(lambda s: [getattr(s, k) for k in out], x, list(out.values()))
 
 
 def pad_sampled(x: Sampled, n_vertices: int, n_faces: int, fan_width: int) -> Sampled:

@@ -237,15 +237,20 @@ def test_initialisation_options_are_validated():
 @pytest.mark.slow
 def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_levels(pair):
     """With one initial map, refining levels 6 and 12 vmapped or the 12 alone afterwards is the
-    same computation."""
-    _, _, (A, B) = pair
+    same computation (in float64: the two programs round differently, and in float32 a
+    near-tie in a discrete step can send them to different local minima on some CPUs)."""
+    arts, _, _ = pair
     base = dict(rounds=2, coarse_rounds=2, reflections=False)
     solve = jax.jit(gh.solve_gh, static_argnames="opts")
-    d = [
-        float(solve(A, B, opts=gj.GMDSOptions(hypothesis_levels=h, **base)).distance)
-        for h in (1, None)
-    ]
-    assert d[0] == pytest.approx(d[1], rel=1e-5), d
+    with jax.enable_x64(True):
+        A, B = (
+            gj.sampled(gj.load_shape(a.mask, n_vertices=400, dtype="float64"), 20) for a in arts
+        )
+        d = [
+            float(solve(A, B, opts=gj.GMDSOptions(hypothesis_levels=h, **base)).distance)
+            for h in (1, None)
+        ]
+    assert d[0] == pytest.approx(d[1], rel=1e-9), d
 
 
 def test_levels():

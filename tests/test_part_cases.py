@@ -51,6 +51,21 @@ def test_missing_parts_are_whole_limbs():
         assert np.array_equal(case.mask | case.part, case.base)
         assert 0.03 <= case.part.sum() / case.base.sum() <= 0.36
         assert np.isclose(case.share, case.part.sum() / (case.mask.sum() + case.base.sum()))
+        for twin in case.twins:  # another limb of the same parts: as large, elsewhere
+            assert twin.shape == case.base.shape and not (twin & case.part).any()
+            assert not (twin & ~case.base).any()
+            assert abs(twin.sum() - case.part.sum()) <= 0.1 * case.part.sum()
+
+
+@pytest.mark.parametrize(
+    "class_name, twins", [("human", 1), ("star", 4), ("tongs", 1), ("quadruped", 0)]
+)
+def test_missing_limb_twins_are_the_limbs_of_the_same_parts(class_name, twins):
+    """The other arm (or leg) is the human's twin of a cut one, the star's other four rays are
+    twins, the quadruped's front and hind legs hang at different places: no twins."""
+    art = datasets.articulated_shape(class_name, seed=1, size=200)
+    counts = {len(datasets.missing_part(art, seed=s).twins) for s in range(6)}
+    assert twins in counts and max(counts) == twins
 
 
 def test_part_cases_are_a_reproducible_family():

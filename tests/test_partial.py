@@ -2,13 +2,16 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import gmds_jax as gj
 from gmds_jax import datasets
-from gmds_jax.solvers.partial import project_partiality
+from gmds_jax.problems import rescaled
+from gmds_jax.solvers.gh import solve_gh
+from gmds_jax.solvers.partial import _ranked_parts, project_partiality
 
 N_VERTICES = 450
 
@@ -76,6 +79,37 @@ def test_partial_similarity_is_symmetric(shapes, bar_result):
     assert float(r.salukwadze) == float(bar_result.salukwadze)
 
 
+def test_ranked_parts_leave_out_the_worst_scores_within_the_budget():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        scores, weights = rng.random(30), rng.random(30)
+        weights /= weights.sum()
+        lam = rng.uniform(0, 0.5)
+        keep = np.asarray(_ranked_parts(jnp.asarray(scores), jnp.asarray(weights), lam))
+        out = keep == 0
+        assert set(np.unique(keep)) <= {0.0, 1.0} and weights[out].sum() <= lam + 1e-6
+        if out.any():
+            assert scores[out].min() >= scores[~out].max() if (~out).any() else True
+        order = np.argsort(-scores)  # the next sample in line would not fit
+        assert out.sum() == 30 or weights[order][: out.sum() + 1].sum() > lam - 1e-6
+
+
+def test_maps_of_rescaled_shapes_are_the_maps_of_the_shapes(shapes):
+    """Solving at another scale (how the ranked start uses a relative robust scale) changes
+    the distances by the factor and nothing else."""
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 12), gj.sampled(b, 12)
+    opts = gj.GMDSOptions(rounds=2, coarse_rounds=2)
+    c = 0.5  # a power of two scales every float exactly: the same discrete choices
+    As, Bs = rescaled(A, c), rescaled(B, c)
+    assert float(As.area) == pytest.approx(c**2 * float(A.area), rel=1e-6)
+    assert float(As.diameter) == pytest.approx(c * float(A.diameter), rel=1e-6)
+    solve = jax.jit(solve_gh, static_argnames="opts")  # one program for both scales
+    plain, scaled = solve(A, B, opts), solve(As, Bs, opts)
+    assert float(scaled.distance) == pytest.approx(c * float(plain.distance), rel=1e-5)
+    np.testing.assert_array_equal(np.asarray(scaled.f.faces), np.asarray(plain.f.faces))
+
+
 def test_projection_onto_box_and_partiality():
     rng = np.random.default_rng(0)
     w = jnp.asarray(rng.uniform(0.5, 1.5, 40))
@@ -110,6 +144,8 @@ def test_bad_input(shapes):
         gj.partial_similarity(a, a, lambdas=[])
     with pytest.raises(ValueError, match="crispness"):
         gj.partial_similarity(a, a, crispness=0.5)
+    with pytest.raises(ValueError, match="ranked_start"):
+        gj.partial_similarity(a, a, ranked_start=-0.1)
     with pytest.raises(ValueError, match="delta"):
         gj.partial_similarity(a, a, delta=0.0)
     with pytest.raises(ValueError, match="unknown GMDS option"):

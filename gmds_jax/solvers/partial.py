@@ -25,6 +25,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._checks import finite_number, positive_int
+from ..losses import GemanMcClure
 from ..objective import (
     Parts,
     fuzzy_terms,
@@ -32,8 +33,9 @@ from ..objective import (
     keep_better,
     max_distortion,
     membership_terms,
+    residuals,
 )
-from ..problems import Sampled, pad_sampled, stack
+from ..problems import Sampled, pad_sampled, rescaled, stack
 from .embedding import MeshPoints, best_placement_vertices, field, place_at_vertices
 from .gh import GMDSOptions, irls, solve_gh
 
@@ -61,6 +63,9 @@ class PartialOptions:
       membership_step: largest membership change of the first step (later steps shrink
         geometrically to 1 % of it).
       rounding: let the crisp parts (memberships thresholded at ½) compete with the fuzzy ones.
+      ranked_start: scale of the robust (Geman-McClure) GMDS whose per-sample residuals rank
+        the samples for a starting part at every λ, as a fraction of the larger diameter
+        (``_ranked_parts``); 0 turns the ranked start off.
     """
 
     alternations: int = 4
@@ -69,13 +74,14 @@ class PartialOptions:
     membership_p: float = 16.0
     membership_step: float = 0.2
     rounding: bool = True
+    ranked_start: float = 0.05
 
     def __post_init__(self):
         """Checked at construction (``ValueError`` naming the field); numbers stored as Python
         int / float, so that equal options hash alike (one compiled program)."""
         for name in ("alternations", "membership_steps"):
             object.__setattr__(self, name, positive_int(getattr(self, name), name))
-        for name in ("crispness", "membership_p", "membership_step"):
+        for name in ("crispness", "membership_p", "membership_step", "ranked_start"):
             object.__setattr__(self, name, finite_number(getattr(self, name), name))
         if not isinstance(self.rounding, (bool, np.bool_)):
             raise ValueError(f"rounding must be True or False, got {self.rounding!r}")
@@ -86,6 +92,8 @@ class PartialOptions:
             )
         if not (self.membership_p >= 1.0 and self.membership_step > 0):
             raise ValueError("membership_p must be >= 1 and membership_step > 0")
+        if not self.ranked_start >= 0.0:
+            raise ValueError(f"ranked_start must be >= 0, got {self.ranked_start}")
 
 
 jax.tree_util.register_static(PartialOptions)  # static data under jit / vmap, like GMDSOptions
@@ -239,6 +247,26 @@ def _peel(residuals, weights, lam):
     return keep[:n], keep[n:]
 
 
+def _sample_scores(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
+    """(n + m,) each sample's mean |residual| under the maps (μ/ν-weighted over its rows of
+    r_f and r_m for A's samples, of r_g and r_m for B's): how badly the other shape explains
+    it.  Under robust maps (which match the shared part and give up on the rest) the samples
+    of a part the other shape lacks score highest."""
+    r_f, r_g, r_m, _, _ = residuals(A, B, f, g)
+    mu, nu = A.measure, B.measure
+    return 0.5 * jnp.concatenate(
+        [jnp.abs(r_f) @ mu + jnp.abs(r_m) @ nu, jnp.abs(r_g) @ nu + jnp.abs(r_m).T @ mu]
+    )
+
+
+def _ranked_parts(scores, weights, lam):
+    """(n + m,) crisp memberships ∈ {0, 1} leaving out the highest-scoring samples, in
+    decreasing order of ``scores`` (n + m,), as long as their partiality ``weights`` fit in λ."""
+    order = jnp.argsort(-scores)
+    out = jnp.cumsum(weights[order]) <= lam
+    return jnp.ones_like(weights).at[order].set(jnp.where(out, 0.0, 1.0))
+
+
 def _relocate(pts: MeshPoints, X: Sampled, Y: Sampled, m_x, field_y) -> MeshPoints:
     """Images on Y of X's in-part samples (m_x ≥ ½) that lie outside Y's part (interpolated
     membership < ½) jump to the in-part vertex of Y whose distances to the other in-part
@@ -297,8 +325,35 @@ def solve_partial(
         sol = solve_gh(A, B, opts, P)
         return sol.f, sol.g
 
+    if popts.ranked_start > 0:
+        # Robust maps (Geman-McClure at a scale relative to the larger diameter: the shapes are
+        # solved at unit diameter) rank the samples by how badly the other shape explains them.
+        unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
+        robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
+        robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
+        scores = _sample_scores(A, B, robust.f, robust.g)
+
+    def ranked_start(lam):
+        """The part leaving out the worst-explained samples that fit in λ, with the robust
+        maps refined for it (warm IRLS after relocation)."""
+        keep = _ranked_parts(scores, weights, lam)
+        m_a, m_b = keep[:n], keep[n:]
+        P = parts(m_a, m_b)
+        (f, g, _), _ = irls(
+            A,
+            B,
+            _relocate(robust.f, A, B, m_a, P.field_b),
+            _relocate(robust.g, B, A, m_b, P.field_a),
+            opts,
+            opts.rounds,
+            P,
+        )
+        return candidate(f, g, m_a, m_b)
+
     def frontier_point(best, lam):
         floor = 1.0 - lam
+        if popts.ranked_start > 0:  # the previous λ's best competes with the ranked start
+            best = keep_better(best, ranked_start(lam))
 
         def alternate(k, carry):
             (f, g, m_a, m_b, _, eps), best, _ = carry
