@@ -3,6 +3,7 @@ against POT's partial Gromov-Wasserstein on the same samples, in the same run.
 
     python benchmarks/partial_family.py [--cases 100] [--seed 0] [--n-vertices 800]
                                         [--n-samples 50] [--figure cases.png] [--no-pot]
+                                        [--timing K]
 
 Case k of seed s is ``next(part_cases(1, ...))`` with generator ``default_rng([s, k])``: a
 built-in articulated silhouette (200-500 px) with a spear, sword or whip attached at a random
@@ -46,6 +47,11 @@ def main() -> None:
     parser.add_argument("--n-samples", type=int, default=50)
     parser.add_argument("--figure", default=None, help="save the first 12 cases' parts here")
     parser.add_argument("--no-pot", action="store_true")
+    parser.add_argument(
+        "--timing", type=int, default=0, metavar="K",
+        help="also time one frontier (warm, median of 3 on each of the first K cases) with the "
+        "ranked start and without it (ranked_start=0), in the same run",
+    )  # fmt: skip
     args = parser.parse_args()
     if not args.no_pot:
         import ot
@@ -125,7 +131,8 @@ def main() -> None:
         ok = values[np.isfinite(values)]
         return f"{np.mean(test(ok)):.0%} of {ok.size}"
 
-    print(f"\n{len(rows)} cases (seed {args.seed}, cases 0-{len(rows) - 1}), {seconds:.0f} s")
+    if rows:
+        print(f"\n{len(rows)} cases (seed {args.seed}, cases 0-{len(rows) - 1}), {seconds:.0f} s")
     for kind in (*datasets.EXTRA_KINDS, "missing", "all"):
         sel = [r for r in rows if kind in ("all", r["kind"])]
         if not sel:
@@ -148,6 +155,40 @@ def main() -> None:
         print(line)
     if args.figure:
         _figure(shown, args.figure)
+    if args.timing:
+        _timing(args)
+
+
+def _timing(args) -> None:
+    """Seconds per frontier (``partial_similarity`` on prepared shapes, 7 λ), ranked start on
+    and off, interleaved so that both see the same machine load: the first round (with the
+    compilation) and the median of the warm rounds."""
+    lambdas = np.linspace(0.0, 0.3, 7)
+    pairs = [
+        (gj.sampled(gj.load_shape(c.base, n_vertices=args.n_vertices), args.n_samples),
+         gj.sampled(gj.load_shape(c.mask, n_vertices=args.n_vertices), args.n_samples))
+        for c in datasets.part_cases(args.timing, seed=args.seed)
+    ]  # fmt: skip
+    times, first = {0.05: [], 0.0: []}, {0.05: 0.0, 0.0: 0.0}
+    for rep in range(4):  # the first round compiles (each bucket size once)
+        for A, B in pairs:
+            for ranked, spent in times.items():
+                t = time.perf_counter()
+                gj.partial_similarity(
+                    A, B, lambdas=lambdas, ranked_start=ranked
+                ).epsilons.block_until_ready()
+                if rep:
+                    spent.append(time.perf_counter() - t)
+                else:
+                    first[ranked] += time.perf_counter() - t
+    print(
+        f"first round (compiling, {len(pairs)} pairs): ranked start {first[0.05]:.0f} s, "
+        f"without {first[0.0]:.0f} s (GMDS_JAX_COMPILATION_CACHE=off for cold compiles)"
+    )
+    on, off = np.median(times[0.05]), np.median(times[0.0])
+    print(
+        f"per frontier (median of {len(times[0.0])}): ranked start {on:.2f} s, without {off:.2f} s, ratio {on / off:.2f}"
+    )
 
 
 def _figure(shown, path) -> None:

@@ -347,8 +347,9 @@ class PartCase:
       width: the part's width at its base in pixels (0 for "missing").
       length: the part's length along its centre line in pixels (0 for "missing").
       twins: for "missing", (H, W) bool masks of the base's other limbs that are intrinsically
-        the same as the cut one (the same parts, hanging at the same place of the same
-        parent, e.g. the other arm): leaving out a twin instead is an equally exact answer.
+        the same as the cut one (the same parts, hanging at the same places of the same chain
+        of parts from the root, e.g. the other arm): leaving out a twin instead is an equally
+        exact answer.
     """
 
     mask: np.ndarray

@@ -9,6 +9,8 @@ m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
     0 ≤ m ≤ 1 and the partiality constraint, by turns greedy crisp peeling (``_peel``) and
     projected descent on a smooth L_p approximation of the max (``_membership_step``; the
     projection's shift is found exactly from the kinks of the piecewise-linear constraint).
+Each λ also starts from a ranked part (``PartialOptions.ranked_start``): the samples worst
+explained by robust maps (one Geman-McClure GMDS per pair) that fit in λ are left out.
 The λ values are scanned in increasing order with warm starts (``lax.scan``, λ traced: one
 compile for the whole frontier).  The previous λ's solution is feasible for the next one and
 competes with it, so the frontier is non-increasing by construction.
