@@ -3,7 +3,7 @@ against POT's partial Gromov-Wasserstein on the same samples, in the same run.
 
     python benchmarks/partial_family.py [--cases 100] [--seed 0] [--n-vertices 800]
                                         [--n-samples 50] [--figure cases.png] [--no-pot]
-                                        [--timing K]
+                                        [--ranked-start 0.05] [--timing K]
 
 Case k of seed s is ``next(part_cases(1, ...))`` with generator ``default_rng([s, k])``: a
 built-in articulated silhouette (200-500 px) with a spear, sword or whip attached at a random
@@ -47,6 +47,7 @@ def main() -> None:
     parser.add_argument("--n-samples", type=int, default=50)
     parser.add_argument("--figure", default=None, help="save the first 12 cases' parts here")
     parser.add_argument("--no-pot", action="store_true")
+    parser.add_argument("--ranked-start", type=float, default=0.05, help="0: without it")
     parser.add_argument(
         "--timing", type=int, default=0, metavar="K",
         help="also time one frontier (warm, median of 3 on each of the first K cases) with the "
@@ -66,16 +67,17 @@ def main() -> None:
         while len(lambdas) < 7:  # one λ count: one compile
             lambdas.append(lambdas[-1] + 0.05)
         lambdas = sorted(lambdas)
-        res = gj.partial_similarity(a, b, lambdas=lambdas, n_samples=args.n_samples)
+        res = gj.partial_similarity(
+            a, b, lambdas=lambdas, n_samples=args.n_samples, ranked_start=args.ranked_start
+        )
         on_b = case.kind != "missing"
         m_a, m_b = np.asarray(res.membership_a), np.asarray(res.membership_b)
         none = np.zeros(args.n_samples, bool)
         if on_b:
             part_a, part_b, strict = none, datasets.in_part(case, res.points_b), np.nan
-        else:  # the cut limb or the twin of it that the solver left out (the least kept)
-            regions = [datasets.in_part(case, res.points_a, r) for r in (case.part, *case.twins)]
-            kept = [m_a[r].mean() if r.any() else np.inf for r in regions]
-            part_a, part_b, strict = regions[int(np.argmin(kept))], none, kept[0]
+        else:
+            part_a, strict = _missing_region(case, res.points_a, lambda r: m_a[r].mean())
+            part_b = none
         m_part = np.r_[m_a[part_a], m_b[part_b]]
         m_rest = np.r_[m_a[~part_a], m_b[~part_b]]
         eps = np.asarray(res.epsilons)
@@ -100,9 +102,8 @@ def main() -> None:
             pa, pb = np.zeros(len(p), bool), np.zeros(len(q), bool)
             if on_b:
                 pb = datasets.in_part(case, xy_b)
-            else:  # as for GMDS: the cut limb or the twin that POT left out
-                regions = [datasets.in_part(case, xy_a, r) for r in (case.part, *case.twins)]
-                pa = min(regions, key=lambda r: kept_a[r] @ p[r] / p[r].sum() if r.any() else 2)
+            else:
+                pa, _ = _missing_region(case, xy_a, lambda r: kept_a[r] @ p[r] / p[r].sum())
             w_part = np.r_[p[pa], q[pb]]
             row["pot_part"] = (
                 float(np.r_[kept_a[pa], kept_b[pb]] @ w_part / w_part.sum())
@@ -157,6 +158,14 @@ def main() -> None:
         _figure(shown, args.figure)
     if args.timing:
         _timing(args)
+
+
+def _missing_region(case, xy, kept):
+    """a's samples (at ``xy``) of the cut limb or of the twin of it that was left out: the
+    region with the lowest ``kept(region)``; and the cut limb's own value ("strict")."""
+    regions = [datasets.in_part(case, xy, r) for r in (case.part, *case.twins)]
+    values = [kept(r) if r.any() else np.inf for r in regions]
+    return regions[int(np.argmin(values))], values[0]
 
 
 def _timing(args) -> None:

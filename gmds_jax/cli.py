@@ -274,7 +274,7 @@ def _cmd_partial(args) -> int:
     a, b = _load(args.a, args), _load(args.b, args)
     result = gj.partial_similarity(
         _scaled(a, args), _scaled(b, args), lambdas=args.lambdas or DEFAULT_LAMBDAS, n_samples=args.n_samples, delta=args.delta,
-        crispness=args.crispness, loss=args.loss,
+        crispness=args.crispness, ranked_start=args.ranked_start, loss=args.loss,
     )  # fmt: skip
     seconds = time.perf_counter() - t0
     k = int(result.index)
@@ -807,6 +807,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number(1.0),
         default=1.0,
         help="D / max diameter of the out-of-part terms (>= 1, default 1; larger: crisper parts)",
+    )
+    p.add_argument(
+        "--ranked-start",
+        type=_number(0.0),
+        default=0.05,
+        help="robust scale (fraction of the larger diameter) of the maps whose residuals rank "
+        "the samples for a starting part at every lambda (default 0.05; 0: off)",
     )
     p.set_defaults(func=_cmd_partial)
 

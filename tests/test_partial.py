@@ -85,7 +85,8 @@ def test_ranked_parts_leave_out_the_worst_scores_within_the_budget():
         scores, weights = rng.random(30), rng.random(30)
         weights /= weights.sum()
         lam = rng.uniform(0, 0.5)
-        keep = np.asarray(_ranked_parts(jnp.asarray(scores), jnp.asarray(weights), lam))
+        order = jnp.argsort(-jnp.asarray(scores))
+        keep = np.asarray(_ranked_parts(order, jnp.asarray(weights), lam))
         out = keep == 0
         assert set(np.unique(keep)) <= {0.0, 1.0} and weights[out].sum() <= lam + 1e-6
         if out.any():
@@ -188,3 +189,20 @@ def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shap
     for r, part in ((xc, x), (yc, y)):
         assert relative_gh(r, part, c) >= 0.6 * relative_gh(xy, x, y)
         assert float(r.epsilons[0]) >= 1.5 * float(r.epsilons[int(r.index)])
+
+
+@pytest.mark.slow
+def test_ranked_start_leaves_out_generated_extra_parts():
+    """Cases 0-2 of ``part_cases(seed=0)`` (a spear, a sword, a whip; the benchmark's settings):
+    at the Salukwadze point the part's samples are left out and the rest kept.  The whip
+    (case 2) keeps a mean membership of 0.68 without the ranked start."""
+    for k, case in enumerate(datasets.part_cases(3, seed=0)):
+        a = gj.load_shape(case.base, n_vertices=800)
+        b = gj.load_shape(case.mask, n_vertices=800)
+        s = case.share
+        r = gj.partial_similarity(a, b, lambdas=sorted({0.0, s / 2, s, s + 0.02, 0.1, 0.2, 0.3}))
+        on_part = datasets.in_part(case, np.asarray(r.points_b))
+        m_a, m_b = np.asarray(r.membership_a), np.asarray(r.membership_b)
+        assert on_part.sum() >= 2, k
+        assert m_b[on_part].mean() <= 0.3, (k, case.kind, m_b[on_part])
+        assert np.r_[m_a, m_b[~on_part]].mean() >= 0.8, k

@@ -261,10 +261,9 @@ def _sample_scores(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
     )
 
 
-def _ranked_parts(scores, weights, lam):
-    """(n + m,) crisp memberships ∈ {0, 1} leaving out the highest-scoring samples, in
-    decreasing order of ``scores`` (n + m,), as long as their partiality ``weights`` fit in λ."""
-    order = jnp.argsort(-scores)
+def _ranked_parts(order, weights, lam):
+    """(n + m,) crisp memberships ∈ {0, 1} leaving out the samples in ``order`` (n + m,: worst
+    explained first) as long as their partiality ``weights`` fit in λ."""
     out = jnp.cumsum(weights[order]) <= lam
     return jnp.ones_like(weights).at[order].set(jnp.where(out, 0.0, 1.0))
 
@@ -333,12 +332,12 @@ def solve_partial(
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
         robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
         robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
-        scores = _sample_scores(A, B, robust.f, robust.g)
+        worst_first = jnp.argsort(-_sample_scores(A, B, robust.f, robust.g))  # once, not per λ
 
     def ranked_start(lam):
         """The part leaving out the worst-explained samples that fit in λ, with the robust
         maps refined for it (warm IRLS after relocation)."""
-        keep = _ranked_parts(scores, weights, lam)
+        keep = _ranked_parts(worst_first, weights, lam)
         m_a, m_b = keep[:n], keep[n:]
         P = parts(m_a, m_b)
         (f, g, _), _ = irls(
