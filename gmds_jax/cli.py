@@ -813,7 +813,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number(0.0),
         default=0.05,
         help="robust scale (fraction of the larger diameter) of the maps whose residuals rank "
-        "the samples for a starting part at every lambda (default 0.05; 0: off)",
+        "the samples for one of the two starting parts at every lambda (the other ranks them "
+        "by distance distributions; default 0.05; 0: both off)",
     )
     p.set_defaults(func=_cmd_partial)
 

@@ -371,8 +371,10 @@ class ParetoResult(_PairMaps):
         Gromov-Hausdorff estimate (memberships all 1) whose maps the alternations refine
         further, so usually at or below ``gromov_hausdorff``'s value.  Shape units.
       partialities: (L,) the partiality the memberships actually use (≤ lambdas).
-      salukwadze: () d_S (eq. 14): min over the frontier of ε/max{diam a, diam b} + partiality.
-      index: () the frontier point attaining ``salukwadze``; the fields below are at it.
+      salukwadze: () d_S (eq. 14): min over the frontier points' crisp parts {m ≥ ½} of
+        ε/max{diam a, diam b} + partiality, both of the crisp part (``salukwadze_scores``).
+      index: () the frontier point whose crisp part attains ``salukwadze``; the fields below
+        are at it (the memberships stay the fuzzy ones; their crisp part at ½ attains d_S).
       membership_a: (N,) memberships of a's samples (``points_a``); membership_b: (M,) of b's.
       memberships_a, memberships_b: (L, N), (L, M) the memberships at every frontier point.
       points_a, f_points, points_b, g_points, samples_*, f_/g_triangles, f_/g_barycentric:
@@ -455,7 +457,7 @@ def solve_partial(
     dtype = A.geodesics.dtype
     lambdas = jnp.asarray(lambdas, dtype)
     sol = solve_partial_both(A, B, lambdas, options, partial_options)
-    score = salukwadze_scores(sol, A, B)
+    score = salukwadze_scores(sol, A, B, partial_options)
     k = jnp.argmin(score)
     f, g = jax.tree.map(lambda x: x[k], (sol.f, sol.g))
     return ParetoResult(
@@ -496,7 +498,7 @@ def partial_similarity(
       alternations, crispness, ranked_start: ``PartialOptions`` (maps/membership alternations
         per λ; D as a multiple of the larger diameter, ≥ 1, larger gives crisper parts; the
         robust scale, a fraction of the larger diameter, of the maps whose residuals rank the
-        samples for a starting part at every λ, 0 = off).
+        samples for one of the two starting parts at every λ, 0 = both off).
       loss, **options: the GMDS options of ``gromov_hausdorff`` for the map steps.
 
     Returns a ``ParetoResult``; the memberships and maps are reported at the frontier point

@@ -109,9 +109,9 @@ def _chunk_values(
         # The frontier solver pads and stacks the pair (both role assignments): copies.
         A = jax.tree.map(lambda x: x[i], stack_a)
         B = jax.tree.map(lambda x: x[j], stack_b)
-        return jnp.min(salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B))[
-            None
-        ]
+        return jnp.min(
+            salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B, popts)
+        )[None]
 
     return jax.vmap(one)(ia, ib)
 

@@ -11,7 +11,7 @@ import gmds_jax as gj
 from gmds_jax import datasets
 from gmds_jax.problems import rescaled
 from gmds_jax.solvers.gh import solve_gh
-from gmds_jax.solvers.partial import _ranked_parts, project_partiality
+from gmds_jax.solvers.partial import _distribution_scores, _ranked_parts, project_partiality
 
 N_VERTICES = 450
 
@@ -93,6 +93,41 @@ def test_ranked_parts_leave_out_the_worst_scores_within_the_budget():
             assert scores[out].min() >= scores[~out].max() if (~out).any() else True
         order = np.argsort(-scores)  # the next sample in line would not fit
         assert out.sum() == 30 or weights[order][: out.sum() + 1].sum() > lam - 1e-6
+
+
+def test_distribution_scores_single_out_the_extra_part(shapes):
+    """Map-free ranking: a shape against itself scores 0 everywhere; against the same shape
+    with a bar, the bar's samples score highest; scores scale with the shapes and swap with
+    their order."""
+    a, b, _, bar_row = shapes
+    A, B = gj.sampled(a, 30), gj.sampled(b, 30)
+    np.testing.assert_allclose(np.asarray(_distribution_scores(A, A)), 0.0, atol=1e-4)
+    scores = np.asarray(_distribution_scores(A, B))
+    on_bar = np.asarray(B.vertices)[np.asarray(B.samples)][:, 1] < bar_row
+    assert on_bar.sum() >= 2
+    n = A.n_samples
+    # The bar's samples rank first, all but the one at its foot, which lies on the body's edge.
+    bar = np.r_[np.zeros(n, bool), on_bar]
+    assert np.all(bar[np.argsort(-scores)[: on_bar.sum() - 1]])
+    assert scores[bar].max() > 3 * scores[~bar].max()
+    swapped = np.asarray(_distribution_scores(B, A))
+    np.testing.assert_allclose(swapped, np.r_[scores[n:], scores[:n]], rtol=1e-6)
+    half = np.asarray(_distribution_scores(rescaled(A, 0.5), rescaled(B, 0.5)))
+    np.testing.assert_allclose(half, 0.5 * scores, rtol=1e-5, atol=1e-6)
+
+
+def test_salukwadze_is_scored_on_crisp_parts(shapes, bar_result):
+    """d_S is the min over the frontier points' crisp parts (eq. 14): never above the λ = 0
+    point (all samples kept, ε(0) / max diameter), and at least the partiality its crisp part
+    leaves out."""
+    a, b, _, _ = shapes
+    r = bar_result
+    diameter = max(float(gj.sampled(a, 50).diameter), float(gj.sampled(b, 50).diameter))
+    assert float(r.salukwadze) <= float(r.epsilons[0]) / diameter + 1e-6
+    A, B = gj.sampled(a, 50), gj.sampled(b, 50)
+    weights = np.r_[np.asarray(A.area * A.measure), np.asarray(B.area * B.measure)]
+    left_out = weights[~np.r_[np.asarray(r.part_a), np.asarray(r.part_b)]].sum() / weights.sum()
+    assert float(r.salukwadze) >= left_out - 1e-5
 
 
 def test_maps_of_rescaled_shapes_are_the_maps_of_the_shapes(shapes):
@@ -188,7 +223,10 @@ def test_composite_is_partially_similar_to_both_parts_which_are_not_similar(shap
 
     for r, part in ((xc, x), (yc, y)):
         assert relative_gh(r, part, c) >= 0.6 * relative_gh(xy, x, y)
-        assert float(r.epsilons[0]) >= 1.5 * float(r.epsilons[int(r.index)])
+        # Leaving the other part out makes them nearly isometric: the frontier falls well
+        # below ε(0).  (d_S, scored on crisp parts, may still sit at λ = 0 when the part to
+        # leave out is large: eq. 14 charges its whole area.)
+        assert float(r.epsilons[0]) >= 1.5 * float(r.epsilons[-1])
 
 
 @pytest.mark.slow
@@ -206,3 +244,20 @@ def test_ranked_start_leaves_out_generated_extra_parts():
         assert on_part.sum() >= 2, k
         assert m_b[on_part].mean() <= 0.3, (k, case.kind, m_b[on_part])
         assert np.r_[m_a, m_b[~on_part]].mean() >= 0.8, k
+
+
+@pytest.mark.slow
+def test_partial_matrix_equals_single_calls_however_batched(small_shapes):
+    """``pairwise_distances(kind="partial")`` holds ``partial_similarity``'s d_S of the same
+    prepared (unit-area) shapes, bit for bit, in chunks of one pair or of several."""
+    settings = dict(n_samples=20, lambdas=(0.0, 0.1, 0.3), alternations=2)
+    by_one = gj.pairwise_distances(
+        small_shapes, kind="partial", batch_size=1, threads=1, progress=False, **settings
+    )
+    together = gj.pairwise_distances(small_shapes, kind="partial", progress=False, **settings)
+    np.testing.assert_array_equal(by_one, together)
+    prepared = gj.pairwise.prepare_shapes(small_shapes, settings["n_samples"])
+    for i in range(len(prepared)):
+        for j in range(i + 1, len(prepared)):
+            one = gj.partial_similarity(prepared[i], prepared[j], **settings)
+            assert float(one.salukwadze) == by_one[i, j] == by_one[j, i], (i, j)

@@ -9,8 +9,9 @@ m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
     0 ≤ m ≤ 1 and the partiality constraint, by turns greedy crisp peeling (``_peel``) and
     projected descent on a smooth L_p approximation of the max (``_membership_step``; the
     projection's shift is found exactly from the kinks of the piecewise-linear constraint).
-Each λ also starts from a ranked part (``PartialOptions.ranked_start``): the samples worst
-explained by robust maps (one Geman-McClure GMDS per pair) that fit in λ are left out.
+Each λ also starts from ranked parts (``PartialOptions.ranked_start``): the samples worst
+explained by robust maps (one Geman-McClure GMDS per pair), or whose distance distributions
+the other shape matches worst (no maps needed), are left out as far as λ allows.
 The λ values are scanned in increasing order with warm starts (``lax.scan``, λ traced: one
 compile for the whole frontier).  The previous λ's solution is feasible for the next one and
 competes with it, so the frontier is non-increasing by construction.
@@ -47,6 +48,7 @@ __all__ = [
     "solve_partial",
     "solve_partial_both",
     "salukwadze_scores",
+    "partiality_weights",
     "fuzzy_distortion",
     "project_partiality",
 ]
@@ -66,8 +68,9 @@ class PartialOptions:
         geometrically to 1 % of it).
       rounding: let the crisp parts (memberships thresholded at ½) compete with the fuzzy ones.
       ranked_start: scale of the robust (Geman-McClure) GMDS whose per-sample residuals rank
-        the samples for a starting part at every λ, as a fraction of the larger diameter
-        (``_ranked_parts``); 0 turns the ranked start off.
+        the samples for one of the two starting parts at every λ (the other ranks them by
+        ``_distribution_scores``), as a fraction of the larger diameter (``_ranked_parts``);
+        0 turns both ranked starts off.
     """
 
     alternations: int = 4
@@ -129,10 +132,30 @@ def fuzzy_distortion(
     return 0.5 * max_distortion(*weighted, outs)
 
 
-def salukwadze_scores(sol: ParetoSolution, A: Sampled, B: Sampled):
-    """(L,) α ε + β λ at each frontier point (eq. 14, α = 1/max diameter, β = 1/total area: the
-    partialities are already fractions of the total area); d_S is their minimum."""
-    return sol.epsilons / jnp.maximum(A.diameter, B.diameter) + sol.partialities
+def partiality_weights(A: Sampled, B: Sampled):
+    """(n + m,) each sample's share of μ(a) + μ(b) (its Voronoi area, eq. 18): the partiality
+    of memberships m is 1 − weightsᵀm."""
+    return jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (A.area + B.area)
+
+
+def salukwadze_scores(sol: ParetoSolution, A: Sampled, B: Sampled, popts: PartialOptions):
+    """(L,) α ε + β λ (eq. 14, α = 1/max diameter, β = 1/total area) of each frontier point's
+    crisp part {m ≥ ½}: its exact ε (eq. 43 with 0/1 memberships, at the point's maps) and its
+    partiality.  d_S is their minimum.  Eq. 14 ranges over crisp parts; the fuzzy frontier is
+    its relaxation (§4.3), whose optimum can keep a part half in at half the partiality (m ≈ ½
+    on a limb's samples): scored fuzzily, such points would win d_S without being parts."""
+    dtype = sol.m_a.dtype
+    diameter = jnp.maximum(A.diameter, B.diameter)
+    near_a, near_b = A.voronoi_cells(), B.voronoi_cells()
+    D = jnp.asarray(popts.crispness, dtype) * diameter
+    weights = partiality_weights(A, B)
+
+    def score(f, g, m_a, m_b):
+        crisp_a, crisp_b = (m_a >= 0.5).astype(dtype), (m_b >= 0.5).astype(dtype)
+        eps = fuzzy_distortion(A, B, f, g, _parts(crisp_a, crisp_b, near_a, near_b, D))
+        return eps / diameter + 1.0 - weights @ jnp.concatenate([crisp_a, crisp_b])
+
+    return jax.vmap(score)(sol.f, sol.g, sol.m_a, sol.m_b)
 
 
 def project_partiality(y, weights, floor):
@@ -249,16 +272,53 @@ def _peel(residuals, weights, lam):
     return keep[:n], keep[n:]
 
 
-def _sample_scores(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
-    """(n + m,) each sample's mean |residual| under the maps (μ/ν-weighted over its rows of
-    r_f and r_m for A's samples, of r_g and r_m for B's): how badly the other shape explains
-    it.  Under robust maps (which match the shared part and give up on the rest) the samples
-    of a part the other shape lacks score highest."""
+def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
+    """(n + m,) the samples of A then B (indices into their concatenation), worst explained by
+    the maps first: by turns, the sample with the largest μ/ν-weighted sum of |residuals| (its
+    rows of r_f and r_m for A's samples, of r_g and r_m for B's) to the samples not yet taken
+    is taken next.  Under robust maps (which match the shared part and give up on the rest)
+    a part the other shape lacks comes first; re-scoring without it keeps its residuals with
+    the samples it is paired with from ranking those samples too (a trimmed ranking)."""
     r_f, r_g, r_m, _, _ = residuals(A, B, f, g)
-    mu, nu = A.measure, B.measure
-    return 0.5 * jnp.concatenate(
-        [jnp.abs(r_f) @ mu + jnp.abs(r_m) @ nu, jnp.abs(r_g) @ nu + jnp.abs(r_m).T @ mu]
+    C = jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])
+    weights = jnp.concatenate([A.measure, B.measure])
+
+    def take(k, carry):
+        left, order = carry  # left: 1 for the samples not yet taken
+        score = jnp.where(left > 0, C @ (weights * left), -jnp.inf)
+        worst = jnp.argmax(score)
+        return left.at[worst].set(0.0), order.at[k].set(worst)
+
+    size = weights.shape[0]
+    _, order = jax.lax.fori_loop(
+        0, size, take, (jnp.ones_like(weights), jnp.zeros(size, jnp.int32))
     )
+    return order
+
+
+def _distance_quantiles(D, weights, levels: int):
+    """(n, levels) quantiles of each row's distances D (n, n) under the sample weights (n,):
+    row i's distribution of distances to the samples, at levels (k + ½) / levels."""
+    order = jnp.argsort(D, axis=1)
+    sorted_d = jnp.take_along_axis(D, order, 1)
+    cumulative = jnp.cumsum(weights[order], axis=1)  # (n, n), each row ends at Σ weights
+    q = (jnp.arange(levels, dtype=D.dtype) + 0.5) / levels
+    at = jax.vmap(lambda c: jnp.searchsorted(c, q * c[-1]))(cumulative)
+    return jnp.take_along_axis(sorted_d, jnp.clip(at, 0, D.shape[1] - 1), 1)
+
+
+def _distribution_scores(A: Sampled, B: Sampled, levels: int = 32):
+    """(n + m,) for A's then B's samples: how far the sample's distribution of geodesic
+    distances to its shape's samples (μ/ν-weighted) lies from the nearest such distribution
+    of the other shape (mean |Δ quantile| over ``levels``: the Wasserstein-1 distance of the
+    two distributions on a quantile grid, shape units; a per-sample form of Mémoli's
+    distribution lower bound).  No map is needed.  The samples of a part the other shape
+    lacks (a spear's, a cut limb's) score highest; the other samples' distributions differ
+    only by the part's small share of the mass, and the part's foot scores like the body."""
+    qa = _distance_quantiles(A.sample_geodesics(), A.measure, levels)
+    qb = _distance_quantiles(B.sample_geodesics(), B.measure, levels)
+    cost = jnp.mean(jnp.abs(qa[:, None, :] - qb[None, :, :]), axis=-1)  # (n, m)
+    return jnp.concatenate([jnp.min(cost, axis=1), jnp.min(cost, axis=0)])
 
 
 def _ranked_parts(order, weights, lam):
@@ -310,9 +370,7 @@ def solve_partial(
     # cells, then barycentrically inside the faces (the interpolation of §6.7).
     near_a, near_b = A.voronoi_cells(), B.voronoi_cells()
     D = jnp.asarray(popts.crispness, dtype) * jnp.maximum(A.diameter, B.diameter)
-    weights = jnp.concatenate([A.area * A.measure, B.area * B.measure]) / (
-        A.area + B.area
-    )  # partiality (eq. 18)
+    weights = partiality_weights(A, B)
 
     def parts(m_a, m_b):
         return _parts(m_a, m_b, near_a, near_b, D)
@@ -327,17 +385,22 @@ def solve_partial(
         return sol.f, sol.g
 
     if popts.ranked_start > 0:
-        # Robust maps (Geman-McClure at a scale relative to the larger diameter: the shapes are
-        # solved at unit diameter) rank the samples by how badly the other shape explains them.
+        # Two rankings of the samples, once per pair (not per λ): by the residuals of robust
+        # maps (Geman-McClure at a scale relative to the larger diameter: the shapes are solved
+        # at unit diameter), which give up on what the other shape lacks; and map-free, by
+        # how badly the other shape matches each sample's distance distribution.
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
         robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
         robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
-        worst_first = jnp.argsort(-_sample_scores(A, B, robust.f, robust.g))  # once, not per λ
+        by_residual = _worst_first(A, B, robust.f, robust.g)
+        by_distribution = jnp.argsort(-_distribution_scores(A, B))
 
     def ranked_start(lam):
-        """The part leaving out the worst-explained samples that fit in λ, with the robust
-        maps refined for it (warm IRLS after relocation)."""
-        keep = _ranked_parts(worst_first, weights, lam)
+        """The better of two starting parts, each leaving out the worst-ranked samples that
+        fit in λ: by residual, with the robust maps refined for it (warm IRLS after
+        relocation); by distance distribution, with fresh maps (the whole GMDS with the
+        part's terms).  The first finds missing limbs more often, the second extra parts."""
+        keep = _ranked_parts(by_residual, weights, lam)
         m_a, m_b = keep[:n], keep[n:]
         P = parts(m_a, m_b)
         (f, g, _), _ = irls(
@@ -349,7 +412,11 @@ def solve_partial(
             opts.rounds,
             P,
         )
-        return candidate(f, g, m_a, m_b)
+        keep = _ranked_parts(by_distribution, weights, lam)
+        return keep_better(
+            candidate(f, g, m_a, m_b),
+            candidate(*_fresh(parts(keep[:n], keep[n:])), keep[:n], keep[n:]),
+        )
 
     def frontier_point(best, lam):
         floor = 1.0 - lam
