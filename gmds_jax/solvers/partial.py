@@ -287,7 +287,7 @@ def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
         left, order = carry  # left: 1 for the samples not yet taken
         score = jnp.where(left > 0, C @ (weights * left), -jnp.inf)
         worst = jnp.argmax(score)
-        return left.at[worst].set(0.0), order.at[k].set(worst)
+        return left.at[worst].set(0.0), order.at[k].set(worst.astype(order.dtype))
 
     size = weights.shape[0]
     _, order = jax.lax.fori_loop(
