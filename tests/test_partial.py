@@ -10,8 +10,16 @@ import pytest
 import gmds_jax as gj
 from gmds_jax import datasets
 from gmds_jax.problems import rescaled
+from gmds_jax.solvers.embedding import MeshPoints
 from gmds_jax.solvers.gh import solve_gh
-from gmds_jax.solvers.partial import _distribution_scores, _ranked_parts, project_partiality
+from gmds_jax.solvers.partial import (
+    _distribution_scores,
+    _parts,
+    _ranked_parts,
+    fuzzy_distortion,
+    partiality_weights,
+    project_partiality,
+)
 
 N_VERTICES = 450
 
@@ -117,17 +125,22 @@ def test_distribution_scores_single_out_the_extra_part(shapes):
 
 
 def test_salukwadze_is_scored_on_crisp_parts(shapes, bar_result):
-    """d_S is the min over the frontier points' crisp parts (eq. 14): never above the λ = 0
-    point (all samples kept, ε(0) / max diameter), and at least the partiality its crisp part
-    leaves out."""
+    """d_S is eq. 14 on the crisp part {m ≥ ½} of the chosen frontier point: the exact ε of
+    that part at the reported maps over the max diameter, plus the part's partiality; and
+    never above the λ = 0 point (all samples kept, ε(0) / max diameter)."""
     a, b, _, _ = shapes
     r = bar_result
-    diameter = max(float(gj.sampled(a, 50).diameter), float(gj.sampled(b, 50).diameter))
-    assert float(r.salukwadze) <= float(r.epsilons[0]) / diameter + 1e-6
     A, B = gj.sampled(a, 50), gj.sampled(b, 50)
-    weights = np.r_[np.asarray(A.area * A.measure), np.asarray(B.area * B.measure)]
-    left_out = weights[~np.r_[np.asarray(r.part_a), np.asarray(r.part_b)]].sum() / weights.sum()
-    assert float(r.salukwadze) >= left_out - 1e-5
+    diameter = max(float(A.diameter), float(B.diameter))
+    assert float(r.salukwadze) <= float(r.epsilons[0]) / diameter + 1e-6
+    crisp_a = jnp.asarray(r.membership_a >= 0.5, A.geodesics.dtype)
+    crisp_b = jnp.asarray(r.membership_b >= 0.5, A.geodesics.dtype)
+    parts = _parts(crisp_a, crisp_b, A.voronoi_cells(), B.voronoi_cells(), diameter)
+    f = MeshPoints(r.f_triangles, r.f_barycentric)
+    g = MeshPoints(r.g_triangles, r.g_barycentric)
+    eps = float(fuzzy_distortion(A, B, f, g, parts))
+    left_out = 1.0 - float(partiality_weights(A, B) @ jnp.concatenate([crisp_a, crisp_b]))
+    assert float(r.salukwadze) == pytest.approx(eps / diameter + left_out, rel=1e-4, abs=1e-6)
 
 
 def test_maps_of_rescaled_shapes_are_the_maps_of_the_shapes(shapes):

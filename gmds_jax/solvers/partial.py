@@ -243,6 +243,13 @@ def _membership_step(
     return x[:n], x[n:]
 
 
+def _pair_residuals(r_f, r_g, r_m):
+    """(n + m, n + m) |residuals| between all samples of A then B: r_f among A's, r_g among
+    B's, r_m (n, m) between them (each sample's rows, as ``_peel`` and ``_worst_first`` score
+    it)."""
+    return jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])
+
+
 def _peel(residuals, weights, lam):
     """Crisp parts by greedy peeling with the maps fixed (a discrete start for eq. 42; their
     plain ``residuals`` r_f (n, n), r_g, r_m given): while the partiality budget λ allows, drop
@@ -250,7 +257,7 @@ def _peel(residuals, weights, lam):
     residuals to the remaining samples.  Returns (m_a, m_b) ∈ {0, 1}."""
     r_f, r_g, r_m = residuals
     n = r_f.shape[0]
-    C = jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])  # (n+m, n+m)
+    C = _pair_residuals(r_f, r_g, r_m)
 
     def drop(_, carry):
         keep, used, done = carry
@@ -279,8 +286,7 @@ def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
     is taken next.  Under robust maps (which match the shared part and give up on the rest)
     a part the other shape lacks comes first; re-scoring without it keeps its residuals with
     the samples it is paired with from ranking those samples too (a trimmed ranking)."""
-    r_f, r_g, r_m, _, _ = residuals(A, B, f, g)
-    C = jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])
+    C = _pair_residuals(*residuals(A, B, f, g)[:3])
     weights = jnp.concatenate([A.measure, B.measure])
 
     def take(k, carry):
