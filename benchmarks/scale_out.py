@@ -3,10 +3,11 @@
     python benchmarks/scale_out.py ../shared/data/tari1000 [--shapes 200] [--every 5] [--device-shapes 16]
 
 1. **Start-up** (fresh processes): a folder of ``--shapes`` links to every ``--every``-th image
-   is given to ``gmds-jax matrix`` twice with a new, empty ``--cache``; the time from starting
-   the process to its first solved chunk (the progress bar's first update) is measured for the
-   first run (meshing, geodesics, sampling; compiled programs as the machine's cache has them)
-   and for the second (everything read back from the prepared-shape cache).  The ratio is the
+   is given to ``gmds-jax matrix`` twice with a new, empty ``--cache`` and a new, empty mesh
+   cache (``GMDS_JAX_MESH_CACHE``); the time from starting the process to its first solved
+   chunk (the progress bar's first update) is measured for the first run (reading, meshing,
+   geodesics, sampling; compiled programs as the machine's compilation cache has them) and for
+   the second (everything read back from the prepared-shape cache).  The ratio is the
    speed-up of the cache; the issue's target is the second run solving within 5 s for 200
    shapes.
 2. **Devices**: ``pairwise_distances`` over ``--device-shapes`` shapes in one fresh process
@@ -37,7 +38,7 @@ def _links(folder: str, shapes: int, every: int, into: str) -> None:
         os.symlink(os.path.abspath(path), os.path.join(into, os.path.basename(path)))
 
 
-def seconds_to_first_chunk(folder: str, cache: str, out: str, extra=()) -> float:
+def seconds_to_first_chunk(folder: str, cache: str, out: str, env: dict) -> float:
     """Seconds from starting ``gmds-jax matrix`` until it reports solved pairs (then it is
     stopped)."""
     argv = [
@@ -52,11 +53,10 @@ def seconds_to_first_chunk(folder: str, cache: str, out: str, extra=()) -> float
         "--cache",
         cache,
         "--no-resume",
-        *extra,
     ]
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, bufsize=1
+        argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, bufsize=1, env=env
     )
     buffer = ""
     try:
@@ -112,14 +112,19 @@ def main():
         os.makedirs(folder)
         _links(args.folder, args.shapes, args.every, folder)
         out = os.path.join(tmp, "D.npy")
-        first = seconds_to_first_chunk(folder, cache, out)
-        again = [seconds_to_first_chunk(folder, cache, out) for _ in range(args.repeats)]
+        # a fresh mesh cache too, or the first run would read back meshes of earlier runs
+        env = dict(os.environ, GMDS_JAX_MESH_CACHE=os.path.join(tmp, "meshes"))
+        first = seconds_to_first_chunk(folder, cache, out, env)
+        again = [seconds_to_first_chunk(folder, cache, out, env) for _ in range(args.repeats)]
         second = statistics.median(again)
         print(
             f"start-up, {args.shapes} shapes (every {args.every}th of {args.folder}), seconds to the first solved chunk:"
         )
-        print(f"| first run (empty shape cache) | {first:.1f} s |")
-        print(f"| second run (cache warm), median of {args.repeats} | {second:.1f} s |")
+        print(f"| first run (empty shape and mesh caches) | {first:.1f} s |")
+        print(
+            f"| second run (cache warm), median of {args.repeats} | {second:.1f} s |"
+            f" ({', '.join(f'{t:.1f}' for t in again)})"
+        )
         print(f"ratio first / second: {first / second:.1f}")
         if not args.no_devices:
             env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")

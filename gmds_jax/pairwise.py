@@ -244,15 +244,35 @@ class _Spill:
         return self.infos[k]
 
 
+def _block_length(K: int, block_size: int | None) -> int | None:
+    """Shapes per block: as few blocks of at most ``block_size`` as hold ``K`` shapes, of equal
+    lengths but the last (so the first block pair, read before anything is solved, is no larger
+    than it must be); None for one block."""
+    if block_size is None or block_size >= K:
+        return None
+    return -(-K // -(-K // block_size))
+
+
 def _blocks(group: np.ndarray, block_size: int | None) -> np.ndarray:
-    """(K,) block of each shape: shapes in (group, index) order cut into ``block_size``
+    """(K,) block of each shape: shapes in (group, index) order cut into ``_block_length``
     pieces (one block when None), so that a block holds few groups."""
     K = len(group)
     block = np.zeros(K, int)
-    if block_size is not None and block_size < K:
+    length = _block_length(K, block_size)
+    if length is not None:
         order = np.lexsort((np.arange(K), group))
-        block[order] = np.arange(K) // block_size
+        block[order] = np.arange(K) // length
     return block
+
+
+def _stack_rows(count: int, length: int | None) -> int:
+    """Rows of a block pair's stack of ``count`` shapes of a group: one or two whole blocks'
+    ``length`` when that pads by at most 1/8 (the shorter last block then runs the program of
+    the others: fewer programs to compile), else ``count``."""
+    for whole in () if length is None else (length, 2 * length):
+        if count <= whole <= count + count // 8:
+            return whole
+    return count
 
 
 def _default_block_size(infos: list[dict], n_samples: int) -> int | None:
@@ -276,18 +296,24 @@ def matrix_plan(
     flight at most, bytes of the largest block pair's stacks)."""
     sizes = _size_table(infos)
     group, padded = _groups(sizes)
-    block = _blocks(group, block_size)
-    shape_bytes = np.array([padded_bytes(padded[g], n_samples) for g in group])
-    in_flight = 0
+    K = len(infos)
+    block, length = _blocks(group, block_size), _block_length(K, block_size)
+    group_bytes = {g: padded_bytes(padded[g], n_samples) for g in padded}
+    in_flight, rows_in_flight = 0, 0
     n_blocks = int(block.max()) + 1
     for b1 in range(n_blocks):
         for b2 in range(b1, n_blocks):
-            in_flight = max(in_flight, int(shape_bytes[(block == b1) | (block == b2)].sum()))
-    K = len(infos)
+            members = group[(block == b1) | (block == b2)]
+            rows = {
+                g: _stack_rows(int(np.count_nonzero(members == g)), length)
+                for g in set(members.tolist())
+            }
+            in_flight = max(in_flight, sum(n * group_bytes[g] for g, n in rows.items()))
+            rows_in_flight = max(rows_in_flight, sum(rows.values()))
     return {
         "shapes": K, "pairs": K * (K - 1) // 2, "groups": len(padded), "padded_sizes": [list(padded[g]) for g in sorted(padded)],
-        "block_size": block_size, "blocks": n_blocks, "block_pairs": n_blocks * (n_blocks + 1) // 2,
-        "bytes_per_shape": int(shape_bytes.max()), "shapes_in_flight": int(min(K, 2 * (block_size or K))),
+        "block_size": length or K, "blocks": n_blocks, "block_pairs": n_blocks * (n_blocks + 1) // 2,
+        "bytes_per_shape": max(group_bytes.values()), "shapes_in_flight": rows_in_flight,
         "bytes_in_flight": in_flight, "batch_size": batch_size, "devices": devices,
     }  # fmt: skip
 
@@ -542,7 +568,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
         return _gathered(D, dtype)[..., 0]
     sizes = _size_table(infos)
     group, padded = _groups(sizes)
-    block = _blocks(group, block_size)
+    block, length = _blocks(group, block_size), _block_length(K, block_size)
     pair_blocks = np.stack(
         [np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1
     )
@@ -570,7 +596,9 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
             members = np.flatnonzero(np.isin(block, block_pair))
             stacks, position = {}, np.zeros(K, int)
             groups_here = sorted({jobs[i][4] for i in batch} | {jobs[i][5] for i in batch})
-            rows_of = {g: np.count_nonzero(group[members] == g) for g in groups_here}
+            rows_of = {
+                g: _stack_rows(np.count_nonzero(group[members] == g), length) for g in groups_here
+            }
             program = {
                 i: (*jobs[i][1], rows_of[jobs[i][4]], rows_of[jobs[i][5]]) for i in batch
             }  # what compiles
@@ -598,10 +626,10 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
                     shapes = [source[k] for k in chosen]
                     for k in chosen:
                         source[k] = None
-                    stacks[g] = stack_padded(shapes, *padded[g], release=True)
+                    stacks[g] = stack_padded(shapes, *padded[g], release=True, rows=rows_of[g])
                 else:  # read into the stack one at a time per thread
                     stacks[g] = stack_loaded(
-                        lambda k: source[int(chosen[k])], len(chosen), *padded[g]
+                        lambda k: source[int(chosen[k])], len(chosen), *padded[g], rows=rows_of[g]
                     )
             if width > 1:
                 stacks = {g: _replicated(s, devices) for g, s in stacks.items()}

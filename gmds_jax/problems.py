@@ -320,23 +320,37 @@ def _stack_row(out: dict, k: int, x: Sampled, sizes: tuple[int, int, int], n: in
 
 
 def stack_padded(
-    xs: list, n_vertices: int, n_faces: int, fan_width: int, *, release: bool = False
+    xs: list,
+    n_vertices: int,
+    n_faces: int,
+    fan_width: int,
+    *,
+    release: bool = False,
+    rows: int | None = None,
 ) -> Sampled:
     """The concrete shapes ``xs`` padded alike and stacked (host, numpy): every stacked array
     is allocated once and filled in place.  With ``release`` the entries of the list ``xs`` are
     set to None as they are copied (their arrays are freed unless referenced elsewhere): the
     (K, V, V) geodesics are written into untouched memory row by row and handed to JAX without
-    a copy on a CPU, so memory holds about one copy of them at any time, not two."""
-    out, sizes = {}, (n_vertices, n_faces, fan_width)
+    a copy on a CPU, so memory holds about one copy of them at any time, not two.  ``rows``
+    (≥ len(xs)): the stack's row count, the rows past the shapes zero (never indexed; one row
+    count, hence one compiled program, for blocks of slightly different sizes)."""
+    out, sizes, rows = {}, (n_vertices, n_faces, fan_width), rows or len(xs)
     for k, x in enumerate(xs):
-        _stack_row(out, k, x, sizes, len(xs))
+        _stack_row(out, k, x, sizes, rows)
         if release:
             xs[k] = None
-    return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
+    return _stacked(out, len(xs))
 
 
 def stack_loaded(
-    load, n: int, n_vertices: int, n_faces: int, fan_width: int, workers: int = 2
+    load,
+    n: int,
+    n_vertices: int,
+    n_faces: int,
+    fan_width: int,
+    workers: int = 2,
+    rows: int | None = None,
 ) -> Sampled:
     """``stack_padded`` of the ``n`` shapes ``load(k)`` (k = 0 … n-1, e.g. read from disk),
     loaded and copied by ``workers`` threads (reading, checking and copying release the GIL):
@@ -344,7 +358,7 @@ def stack_loaded(
     from concurrent.futures import ThreadPoolExecutor
 
     out, sizes = {}, (n_vertices, n_faces, fan_width)
-    _stack_row(out, 0, load(0), sizes, n)  # allocates the stacked arrays
+    _stack_row(out, 0, load(0), sizes, rows or n)  # allocates the stacked arrays
 
     def fill(rows):
         for k in rows:
@@ -352,6 +366,13 @@ def stack_loaded(
 
     with ThreadPoolExecutor(workers) as pool:
         list(pool.map(fill, [range(1 + w, n, workers) for w in range(workers)]))
+    return _stacked(out, n)
+
+
+def _stacked(out: dict, n: int) -> Sampled:
+    """The filled stacked arrays ``out`` as a ``Sampled`` (rows from ``n`` on zeroed)."""
+    for a in out.values():
+        a[n:] = 0
     return Sampled(**{name: _to_device(out.pop(name)) for name in list(out)})
 
 

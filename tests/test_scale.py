@@ -137,6 +137,21 @@ def test_blocks_give_the_in_memory_matrix_exactly(reference, folder, block_size)
     assert np.array_equal(gj.pairwise_distances(iter(loaded), block_size=block_size, **SETTINGS), D)
 
 
+def test_padded_stack_rows_change_no_value(reference, monkeypatch):
+    """Block pairs' stacks padded with rows no pair indexes (as the shorter last block is, to
+    run the others' program) give the same matrix."""
+    D, shapes = reference
+    monkeypatch.setattr(pairwise, "_stack_rows", lambda count, length: count + 3)
+    assert np.array_equal(gj.pairwise_distances(shapes, block_size=2, **SETTINGS), D)
+
+
+def test_blocks_are_balanced_and_stacks_padded_to_few_row_counts():
+    assert pairwise._block_length(1000, 169) == 167  # 6 blocks: 5 × 167 + 165
+    assert pairwise._block_length(200, 169) == 100 and pairwise._block_length(10, 10) is None
+    assert [pairwise._stack_rows(n, 167) for n in (167, 165, 334, 332)] == [167, 167, 334, 334]
+    assert pairwise._stack_rows(3, 167) == 3 and pairwise._stack_rows(200, 167) == 200
+
+
 def test_the_plan_counts_blocks_and_memory(reference):
     _, shapes = reference
     infos = [shapes.info(k) for k in range(len(shapes))]
