@@ -3,7 +3,7 @@ against POT's partial Gromov-Wasserstein on the same samples, in the same run.
 
     python benchmarks/partial_family.py [--cases 100] [--seed 0] [--n-vertices 800]
                                         [--n-samples 50] [--figure cases.png] [--no-pot]
-                                        [--ranked-start 0.05] [--timing K]
+                                        [--ranked-start 0.05] [--timing K] [--nearest-class]
 
 Case k of seed s is ``next(part_cases(1, ...))`` with generator ``default_rng([s, k])``: a
 built-in articulated silhouette (200-500 px) with a spear, sword or whip attached at a random
@@ -20,7 +20,10 @@ with λ ∈ {0, share/2, share, share + 0.02, 0.1, 0.2, 0.3} (sorted; share = th
 over μ(a) + μ(b), ``PartCase.share``; one compile for every case):
   * part membership: mean membership of the part's samples (target ≤ 0.3: left out);
   * rest membership: mean membership of the other samples (target ≥ 0.8: kept);
-  * ε(share + 0.02) / ε(0) (target ≤ 0.15).
+  * ε(share + 0.02) / ε(0) (target ≤ 0.15);
+  * with ``--nearest-class``: d_S(a, b) over d_S(a, nearest other class), the least d_S between
+    a and one random pose of each other built-in class at a's pixel size, on the same λ grid
+    (target < ½).
 POT (``ot.gromov.partial_gromov_wasserstein``, square loss, Voronoi measures of unit mass on
 each side, transported mass m = 1 − part's fraction of its own shape): the transported fraction
 of the part samples' mass (0 = left out) and of the rest, the analogue of the memberships.
@@ -52,6 +55,10 @@ def main() -> None:
         "--timing", type=int, default=0, metavar="K",
         help="also time one frontier (warm, median of 3 on each of the first K cases) with the "
         "ranked start and without it (ranked_start=0), in the same run",
+    )  # fmt: skip
+    parser.add_argument(
+        "--nearest-class", action="store_true",
+        help="also d_S against one random pose of each other class (5 more frontiers a case)",
     )  # fmt: skip
     args = parser.parse_args()
     if not args.no_pot:
@@ -86,6 +93,17 @@ def main() -> None:
             k=k, kind=case.kind, share=s, n_part=int(m_part.size), part=float(m_part.mean()) if m_part.size else np.nan,
             strict=float(strict), rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
         )  # fmt: skip
+        if args.nearest_class:
+            nearest = min(
+                float(
+                    gj.partial_similarity(
+                        a, gj.load_shape(other, n_vertices=args.n_vertices), lambdas=lambdas,
+                        n_samples=args.n_samples, ranked_start=args.ranked_start,
+                    ).salukwadze
+                )
+                for other in _other_classes(case, args.seed, k)
+            )  # fmt: skip
+            row["nearest"], row["ds_ratio"] = nearest, row["salukwadze"] / nearest
         if not args.no_pot:
             A, B = gj.sampled(a, args.n_samples), gj.sampled(b, args.n_samples)
             p, q = np.asarray(A.measure, np.float64), np.asarray(B.measure, np.float64)
@@ -119,6 +137,11 @@ def main() -> None:
             f"case {k:3d} {case.kind:8s} share {s:.3f}  part {row['part']:.2f}  rest "
             f"{row['rest']:.2f}  eps ratio {ratio:.2f}"
             + (
+                f"  d_S {row['salukwadze']:.3f} / nearest {row['nearest']:.3f}"
+                if args.nearest_class
+                else ""
+            )
+            + (
                 ""
                 if args.no_pot
                 else f"  POT part {row['pot_part']:.2f} rest {row['pot_rest']:.2f}"
@@ -151,6 +174,11 @@ def main() -> None:
                 f" | POT part ≤ 0.3: {share_of([r['pot_part'] for r in sel], lambda x: x <= 0.3)},"
                 f" rest ≥ 0.8: {share_of([r['pot_rest'] for r in sel], lambda x: x >= 0.8)}"
             )
+        if args.nearest_class:
+            line += (
+                f" | d_S < ½ nearest other class: {share_of([r['ds_ratio'] for r in sel], lambda x: x < 0.5)},"
+                f" median ratio {np.median([r['ds_ratio'] for r in sel]):.2f}"
+            )
         if kind == "missing":
             line += f" | strict (the cut limb itself) ≤ 0.3: {share_of([r['strict'] for r in sel], lambda x: x <= 0.3)}"
         print(line)
@@ -166,6 +194,22 @@ def _missing_region(case, xy, kept):
     regions = [datasets.in_part(case, xy, r) for r in (case.part, *case.twins)]
     values = [kept(r) if r.any() else np.inf for r in regions]
     return regions[int(np.argmin(values))], values[0]
+
+
+def _other_classes(case, seed: int, k: int):
+    """Masks of one random pose of each built-in class but case ``k``'s own, at its size (its
+    class and size replayed from ``part_cases``' generator and checked by the base's area, as
+    an extra part may widen the frame)."""
+    rng = np.random.default_rng([seed, k])
+    name = datasets.CLASSES[rng.integers(len(datasets.CLASSES))]
+    size = int(rng.integers(200, 500))  # part_cases' default sizes
+    if datasets.articulated_shape(name, seed=rng, size=size).mask.sum() != case.base.sum():
+        raise RuntimeError("part_cases no longer draws (class, size) first: update this replay")
+    others = [c for c in datasets.CLASSES if c != name]
+    return [
+        datasets.articulated_shape(c, seed=np.random.default_rng([seed, k, 1 + i]), size=size).mask
+        for i, c in enumerate(others)
+    ]
 
 
 def _timing(args) -> None:
