@@ -439,6 +439,8 @@ def _cmd_matrix(args) -> int:
         )
     if args.p is not None and args.distance != "lp":
         raise ValueError("--p is the exponent of --distance lp")
+    if args.kind == "cf" and args.loss != "linf":
+        raise ValueError(f"--loss {args.loss}: canonical forms (--kind cf) take no GMDS loss")
     check_output_path(args.out, "--out")
     check_output_path(_names_path(args.out), "--out (row names)")
     if args.lower_bounds:
@@ -484,7 +486,8 @@ def _cmd_matrix(args) -> int:
     )
     settings = dict(
         kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, threads=args.threads,
-        loss=None if args.loss == "linf" and args.distance == "lp" else args.loss, block_size=args.block_size, devices=args.devices, **gh,
+        loss=None if args.kind == "cf" or (args.loss == "linf" and args.distance == "lp") else args.loss,
+        block_size=args.block_size, devices=args.devices, **gh,
     )  # fmt: skip
     with _prepared(
         paths, args, args.n_samples if args.kind != "cf" else max(args.n_samples, 100)

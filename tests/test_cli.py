@@ -221,3 +221,12 @@ def test_matrix_and_correspond_commands(image_folder, tmp_path, capsys):
         == 2
     )
     assert not (tmp_path / "bad.npy").exists()
+    # Canonical forms: the command's defaults pass no GMDS option (its --loss default included).
+    cf = tmp_path / "CF.npy"
+    args = ["matrix", str(image_folder), "--out", str(cf), "--kind", "cf", "--n-vertices", "450"]
+    assert main(args) == 0
+    C = np.load(cf)
+    assert C.shape == (3, 3) and np.array_equal(C, C.T) and np.all(np.diag(C) == 0)
+    assert C[0, 1] < C[0, 2]
+    assert main([*args[:3], str(tmp_path / "bad.npy"), *args[4:], "--loss", "l2"]) == 2
+    assert "take no GMDS loss" in capsys.readouterr().err and not (tmp_path / "bad.npy").exists()
