@@ -253,16 +253,17 @@ def _block_length(K: int, block_size: int | None) -> int | None:
     return -(-K // -(-K // block_size))
 
 
-def _blocks(group: np.ndarray, block_size: int | None) -> np.ndarray:
-    """(K,) block of each shape: shapes in (group, index) order cut into ``_block_length``
-    pieces (one block when None), so that a block holds few groups."""
+def _blocks(group: np.ndarray, block_size: int | None) -> tuple[np.ndarray, int | None]:
+    """(K,) block of each shape: shapes in (group, index) order cut into pieces of
+    ``_block_length`` (one block when None), so that a block holds few groups; and that
+    length."""
     K = len(group)
     block = np.zeros(K, int)
     length = _block_length(K, block_size)
     if length is not None:
         order = np.lexsort((np.arange(K), group))
         block[order] = np.arange(K) // length
-    return block
+    return block, length
 
 
 def _stack_rows(count: int, length: int | None) -> int:
@@ -297,7 +298,7 @@ def matrix_plan(
     sizes = _size_table(infos)
     group, padded = _groups(sizes)
     K = len(infos)
-    block, length = _blocks(group, block_size), _block_length(K, block_size)
+    block, length = _blocks(group, block_size)
     group_bytes = {g: padded_bytes(padded[g], n_samples) for g in padded}
     in_flight, rows_in_flight = 0, 0
     n_blocks = int(block.max()) + 1
@@ -568,7 +569,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
         return _gathered(D, dtype)[..., 0]
     sizes = _size_table(infos)
     group, padded = _groups(sizes)
-    block, length = _blocks(group, block_size), _block_length(K, block_size)
+    block, length = _blocks(group, block_size)
     pair_blocks = np.stack(
         [np.minimum(block[first], block[second]), np.maximum(block[first], block[second])], 1
     )

@@ -141,8 +141,18 @@ def test_padded_stack_rows_change_no_value(reference, monkeypatch):
     """Block pairs' stacks padded with rows no pair indexes (as the shorter last block is, to
     run the others' program) give the same matrix."""
     D, shapes = reference
+    rows, real = [], pairwise._gh_chunk
+
+    def chunk(stack_a, stack_b, *args):
+        rows.append((len(stack_a.geodesics), len(stack_b.geodesics)))
+        return real(stack_a, stack_b, *args)
+
+    monkeypatch.setattr(pairwise, "_gh_chunk", chunk)
+    assert np.array_equal(gj.pairwise_distances(shapes, block_size=2, **SETTINGS), D)
+    unpadded, rows[:] = list(rows), []
     monkeypatch.setattr(pairwise, "_stack_rows", lambda count, length: count + 3)
     assert np.array_equal(gj.pairwise_distances(shapes, block_size=2, **SETTINGS), D)
+    assert rows == [(a + 3, b + 3) for a, b in unpadded]  # the stacks were padded
 
 
 def test_blocks_are_balanced_and_stacks_padded_to_few_row_counts():
