@@ -23,8 +23,9 @@ N ≥ 100 uses ``--pairs-large`` pairs.  Then time per pair vs batch size at N =
 With ``--matrix-folder`` (e.g. ../shared/data/tari1000), what a user waits for: the whole
 ``gmds-jax matrix`` command on the first ``--matrix-shapes`` images of the folder (every
 k-th file, so several classes), in fresh processes, first with an empty compilation cache
-(cold: everything compiles and meshes) and then again (warm: compiled programs and meshes come
-from the persistent caches; geodesics are recomputed), with each run's wall time and peak RSS (the child's ``ru_maxrss``); against POT's exact
+(cold: everything compiles, meshes and computes geodesics, with empty compilation, mesh and
+prepared-shape caches of its own) and then again (warm: compiled programs and prepared shapes
+come from those caches), with each run's wall time and peak RSS (the child's ``ru_maxrss``); against POT's exact
 GW over all pairs of the same 50-sample unit-area geodesic matrices (its solve time only:
 meshing and geodesics not counted for POT).
 """
@@ -69,7 +70,7 @@ def gmds_runner(stack, ia, ib, batch, opts, threads=1):
 
     def solve(chunk):
         n, a, b = chunk
-        return np.asarray(_gh_chunk(stack, stack, a, b, opts))[:n]
+        return np.asarray(_gh_chunk(stack, stack, a, b, opts))[:n, 0]  # (n, 1): values=("linf",)
 
     def run():
         if threads == 1:
@@ -115,6 +116,7 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
             **os.environ,
             "GMDS_JAX_COMPILATION_CACHE": os.path.join(tmp, "xla"),
             "GMDS_JAX_MESH_CACHE": os.path.join(tmp, "meshes"),
+            "GMDS_JAX_SHAPE_CACHE": os.path.join(tmp, "prepared"),
             "MPLBACKEND": "Agg",
         }
         env.pop("JAX_COMPILATION_CACHE_DIR", None)
@@ -125,8 +127,8 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
             "print('peak_rss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
             "sys.exit(code)\n"
         )
-        rows = []
-        for label in ("cold cache", "warm cache"):
+        runs = []
+        for label in ("cold cache", *["warm cache"] * repeats):
             cmd = [
                 sys.executable,
                 "-c",
@@ -141,7 +143,16 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
             t0 = time.perf_counter()
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
             peak = int(out.stderr.rsplit("peak_rss_kb", 1)[1].split()[0])
-            rows.append((label, time.perf_counter() - t0, peak))
+            runs.append((label, time.perf_counter() - t0, peak))
+        cold, warm = runs[0], runs[1:]
+        rows = [
+            cold,
+            (
+                "warm cache (median of %d)" % len(warm),
+                float(np.median([t for _, t, _ in warm])),
+                max(p for *_, p in warm),
+            ),
+        ]
         shapes = [gj.load_shape(p, n_vertices=n_vertices) for p in chosen]
         prepared = prepare_shapes(shapes, 50, "area")
         Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]

@@ -3,6 +3,7 @@
 import dataclasses
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -274,3 +275,50 @@ def test_partial_matrix_equals_single_calls_however_batched(small_shapes):
         for j in range(i + 1, len(prepared)):
             one = gj.partial_similarity(prepared[i], prepared[j], **settings)
             assert float(one.salukwadze) == by_one[i, j] == by_one[j, i], (i, j)
+
+
+def _subjaxprs(eqn):
+    """The jaxprs in an equation's parameters (loop bodies, branches, ...)."""
+    for value in eqn.params.values():
+        for item in value if isinstance(value, (tuple, list)) else (value,):
+            if isinstance(item, jax.extend.core.ClosedJaxpr):
+                yield item.jaxpr
+            elif isinstance(item, jax.extend.core.Jaxpr):
+                yield item
+
+
+def _loop_depth(jaxpr) -> int:
+    """The deepest nesting of loops (while, scan) in a jaxpr."""
+    return max(
+        (
+            _loop_depth(j) + (e.primitive.name in ("while", "scan"))
+            for e in jaxpr.eqns
+            for j in _subjaxprs(e)
+        ),
+        default=0,
+    )
+
+
+def _cond_loop_depths(jaxpr) -> list[int]:
+    """For every ``cond`` in a jaxpr (recursively), the loop depth of its deepest branch."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond":
+            found.append(max(_loop_depth(b.jaxpr) for b in eqn.params["branches"]))
+        for sub in _subjaxprs(eqn):
+            found += _cond_loop_depths(sub)
+    return found
+
+
+def test_fresh_solves_stay_conditional_under_vmap(shapes):
+    """The frontier's fresh GMDS (nested IRLS and sweep loops) runs only after a peeling: its
+    conditional must survive vmap over pairs (a predicate on batched values would turn it into
+    a select that runs the fresh solve at every alternation)."""
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 12), gj.sampled(b, 12)
+    opts = gj.GMDSOptions(rounds=1, coarse_rounds=1)
+    solve = jax.vmap(
+        lambda X, Y: gj.solve_partial(X, Y, jnp.array([0.0, 0.1]), opts, gj.PartialOptions())
+    )
+    jaxpr = jax.make_jaxpr(solve)(gj.stack([A, A]), gj.stack([B, B])).jaxpr
+    assert max(_cond_loop_depths(jaxpr), default=0) >= 2

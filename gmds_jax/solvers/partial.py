@@ -362,12 +362,12 @@ def solve_partial(
 ) -> ParetoSolution:
     """Frontier points ε(λ) for the increasing partiality bounds ``lambdas`` (L,) (Algorithm 3).
 
-    Each alternation solves the maps for the current memberships twice, warm (relocation and
-    IRLS from the previous maps) and fresh (the whole multiresolution GMDS with the fuzzy
-    terms, from the discrete initialisation), keeps the better, then updates the
-    memberships.  The first λ starts from m = 1 (for λ = 0 this is the Gromov-Hausdorff
-    problem); each next λ from the previous λ's best, which stays feasible and competes, so
-    ε(λ) is non-increasing.  Pure: jit-able, vmappable over pairs, λ traced.
+    Each alternation refines the maps for the current memberships warm (relocation and IRLS
+    from the previous maps) and, after a peeling, also solves them fresh (the whole
+    multiresolution GMDS with the fuzzy terms, from the discrete initialisation), keeps the
+    better, then updates the memberships.  The first λ starts from m = 1 (for λ = 0 this is
+    the Gromov-Hausdorff problem); each next λ from the previous λ's best, which stays
+    feasible and competes, so ε(λ) is non-increasing.  Pure: jit-able, vmappable over pairs, λ traced.
     """
     dtype = A.geodesics.dtype
     lambdas = jnp.asarray(lambdas, dtype)
@@ -433,10 +433,10 @@ def solve_partial(
             (f, g, m_a, m_b, _, eps), best, _ = carry
             P = parts(m_a, m_b)
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
-            # and, after a peeling (new parts) or when there are no maps yet, fresh.
-            fresh_f, fresh_g = jax.lax.cond(
-                (k % 2 == 1) | ~jnp.isfinite(eps), lambda: _fresh(P), lambda: (f, g)
-            )
+            # and, after a peeling (new parts), fresh.  The predicate depends on k alone: under
+            # vmap a batched predicate turns the conditional into a select, which would run the
+            # fresh solve at every alternation.
+            fresh_f, fresh_g = jax.lax.cond(k % 2 == 1, lambda: _fresh(P), lambda: (f, g))
             (warm_f, warm_g, _), _ = irls(
                 A,
                 B,
@@ -484,11 +484,13 @@ def solve_partial(
         partiality = 1.0 - weights @ jnp.concatenate([m_a, m_b])
         return best, (eps, partiality, m_a, m_b, f, g, converged)
 
-    # No maps yet: the first alternation's fresh solve provides them (ε = ∞ loses every test).
-    f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
-    start = candidate(f0, g0, jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype))[:-1] + (
-        jnp.asarray(jnp.inf, dtype),
-    )
+    whole_a, whole_b = jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype)
+    if popts.ranked_start > 0:
+        # No maps yet: the first λ's ranked start provides them (ε = ∞ loses every test).
+        f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
+        start = candidate(f0, g0, whole_a, whole_b)[:-1] + (jnp.asarray(jnp.inf, dtype),)
+    else:  # the Gromov-Hausdorff maps (the λ = 0 problem), fresh
+        start = candidate(*_fresh(parts(whole_a, whole_b)), whole_a, whole_b)
     _, (eps, partiality, m_a, m_b, f, g, converged) = jax.lax.scan(frontier_point, start, lambdas)
     return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g, converged)
 
