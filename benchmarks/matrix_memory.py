@@ -52,15 +52,18 @@ def main():
     from gmds_jax import pairwise
 
     mark("import")
-    group_stacks = pairwise._group_stacks
+    stack_padded, stacks = pairwise.stack_padded, [0]
 
-    def stacking(*a, **k):
-        mark(f"{args.shapes} shapes prepared")
-        out = group_stacks(*a, **k)
-        mark("stacked")
+    def stacking(*a, **k):  # every stack of a block's shapes, as ``pairwise._matrix`` builds it
+        if stacks[0] == 0:
+            mark(f"{args.shapes} shapes prepared")
+        out = stack_padded(*a, **k)
+        stacks[0] += 1
+        if stacks[0] == 1:
+            mark("first stack built")
         return out
 
-    pairwise._group_stacks = stacking
+    pairwise.stack_padded = stacking
     paths = gj.datasets.image_paths(args.folder)[:: args.every][: args.shapes]
     t0 = time.perf_counter()
     gj.pairwise_distances(
@@ -68,7 +71,7 @@ def main():
         n_samples=args.n_samples,
         progress=False,
     )
-    mark(f"matrix done ({time.perf_counter() - t0:.0f} s)")
+    mark(f"matrix done ({time.perf_counter() - t0:.0f} s, {stacks[0]} stacks)")
 
 
 if __name__ == "__main__":

@@ -216,30 +216,34 @@ def _membership_step(
         return jnp.max(jnp.stack([jnp.max(t) for t in terms(x)]))
 
     def smooth_max(x):
+        """The smooth max, and the exact max at x as auxiliary output (same terms)."""
         ts = terms(x)
+        top = jax.lax.stop_gradient(jnp.max(jnp.stack([jnp.max(t) for t in ts])))
         # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
-        s = jax.lax.stop_gradient(
-            jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny)
-        )
-        return s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
+        s = jnp.maximum(top, jnp.finfo(x.dtype).tiny)
+        smooth = s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
+        return smooth, top
 
     decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
 
     def step(k, carry):
         x, best, best_value = carry
-        grad = jax.grad(smooth_max)(x) / weights
+        # The iterate competes with the exact max that its gradient's pass computed anyway.
+        (_, value), grad = jax.value_and_grad(smooth_max, has_aux=True)(x)
+        better = value < best_value
+        best, best_value = jnp.where(better, x, best), jnp.where(better, value, best_value)
+        grad = grad / weights
         size = (
             popts.membership_step
             * decay**k
             / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
         )
-        x = project_partiality(x - size * grad, weights, floor)
-        value = exact_max(x)
-        better = value < best_value
-        return x, jnp.where(better, x, best), jnp.where(better, value, best_value)
+        return project_partiality(x - size * grad, weights, floor), best, best_value
 
     x0 = jnp.concatenate([m_a, m_b])
-    _, x, _ = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, exact_max(x0)))
+    inf = jnp.asarray(jnp.inf, x0.dtype)
+    x, best, best_value = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, inf))
+    x = jnp.where(exact_max(x) < best_value, x, best)  # the last iterate competes too
     return x[:n], x[n:]
 
 
