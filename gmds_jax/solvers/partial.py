@@ -216,34 +216,30 @@ def _membership_step(
         return jnp.max(jnp.stack([jnp.max(t) for t in terms(x)]))
 
     def smooth_max(x):
-        """The smooth max, and the exact max at x as auxiliary output (same terms)."""
         ts = terms(x)
-        top = jax.lax.stop_gradient(jnp.max(jnp.stack([jnp.max(t) for t in ts])))
         # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
-        s = jnp.maximum(top, jnp.finfo(x.dtype).tiny)
-        smooth = s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
-        return smooth, top
+        s = jax.lax.stop_gradient(
+            jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny)
+        )
+        return s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
 
     decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
 
     def step(k, carry):
         x, best, best_value = carry
-        # The iterate competes with the exact max that its gradient's pass computed anyway.
-        (_, value), grad = jax.value_and_grad(smooth_max, has_aux=True)(x)
-        better = value < best_value
-        best, best_value = jnp.where(better, x, best), jnp.where(better, value, best_value)
-        grad = grad / weights
+        grad = jax.grad(smooth_max)(x) / weights
         size = (
             popts.membership_step
             * decay**k
             / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
         )
-        return project_partiality(x - size * grad, weights, floor), best, best_value
+        x = project_partiality(x - size * grad, weights, floor)
+        value = exact_max(x)
+        better = value < best_value
+        return x, jnp.where(better, x, best), jnp.where(better, value, best_value)
 
     x0 = jnp.concatenate([m_a, m_b])
-    inf = jnp.asarray(jnp.inf, x0.dtype)
-    x, best, best_value = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, inf))
-    x = jnp.where(exact_max(x) < best_value, x, best)  # the last iterate competes too
+    _, x, _ = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, exact_max(x0)))
     return x[:n], x[n:]
 
 
@@ -371,7 +367,8 @@ def solve_partial(
     multiresolution GMDS with the fuzzy terms, from the discrete initialisation), keeps the
     better, then updates the memberships.  The first λ starts from m = 1 (for λ = 0 this is
     the Gromov-Hausdorff problem); each next λ from the previous λ's best, which stays
-    feasible and competes, so ε(λ) is non-increasing.  Pure: jit-able, vmappable over pairs, λ traced.
+    feasible and competes, so ε(λ) is non-increasing.  Pure: jit-able, vmappable over pairs,
+    λ traced.
     """
     dtype = A.geodesics.dtype
     lambdas = jnp.asarray(lambdas, dtype)
