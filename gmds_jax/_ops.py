@@ -1,4 +1,4 @@
-"""Reductions for the solvers' hot loops.
+"""Reductions for the solvers' hot loops, and loop carries that trace once under ``vmap``.
 
 XLA's CPU backend rewrites every sum, max or min over more than 32 elements into a windowed
 pre-reduction followed by a reduction (for accuracy), an extra pass over the data.  Inside
@@ -9,9 +9,10 @@ partial results elementwise is exact for max/min and as accurate for sums.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
-__all__ = ["sum_last", "max_last", "total", "safe_norm"]
+__all__ = ["sum_last", "max_last", "total", "safe_norm", "batched_like"]
 
 _CHUNK = 32
 
@@ -56,3 +57,14 @@ def safe_norm(x, axis: int = -1):
     squared = jnp.sum(x * x, axis=axis)
     positive = squared > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
+def batched_like(tree, ref):
+    """``tree`` (a loop's initial carry) unchanged, but batched under ``vmap`` wherever ``ref``
+    is.  A carry that starts as a constant and becomes batched in the loop body makes vmap's
+    rule for the loop trace the body again to find which carries are batched, and every loop
+    nested inside it again too: the traces multiply with the nesting depth (2 to 3 times the
+    tracing of the GMDS and partial solvers).  A select on a false predicate that depends on
+    ``ref`` costs nothing once compiled."""
+    never = jnp.isnan(jnp.ravel(ref)[0]) & False
+    return jax.tree.map(lambda x: jnp.where(never, x, x), tree)

@@ -322,3 +322,63 @@ def test_fresh_solves_stay_conditional_under_vmap(shapes):
     )
     jaxpr = jax.make_jaxpr(solve)(gj.stack([A, A]), gj.stack([B, B])).jaxpr
     assert max(_cond_loop_depths(jaxpr), default=0) >= 2
+
+
+def _loops_batched_late(fun, *args):
+    """Loops written in gmds_jax whose carries, traced under ``vmap`` by ``fun(*args)``, start
+    unbatched and become batched in their body ("file:line" of each loop call).  Each one makes
+    JAX's batching rule trace the loop body again, and every loop nested in it again too."""
+    import linecache
+
+    batching = pytest.importorskip("jax._src.interpreters.batching")
+    loops = pytest.importorskip("jax._src.lax.control_flow.loops")
+    from jax._src import source_info_util
+
+    rules = batching.fancy_primitive_batchers
+    if loops.while_p not in rules or loops.scan_p not in rules:
+        pytest.skip("this JAX batches loops elsewhere")
+    carries = {  # (first, last) carry among a loop's operands, and their count among its outputs
+        loops.while_p: lambda p: (p["cond_nconsts"] + p["body_nconsts"], None, None),
+        loops.scan_p: lambda p: (p["num_consts"], p["num_consts"] + p["num_carry"], p["num_carry"]),
+    }
+    late = []
+
+    def watched(prim, rule):
+        def batch(axis_data, operands, dims, **params):
+            outs, out_dims = rule(axis_data, operands, dims, **params)
+            start, stop, n_out = carries[prim](params)
+            before = [d is not None for d in dims[start:stop]]
+            after = [d is not None for d in out_dims[:n_out]]
+            frame = source_info_util.user_frame(source_info_util.current().traceback)
+            if before != after and frame is not None and "gmds_jax" in frame.file_name:
+                line = linecache.getline(frame.file_name, frame.start_line)
+                if any(call in line for call in ("fori_loop(", "while_loop(", "scan(")):
+                    late.append(f"{frame.file_name.rsplit('gmds_jax', 1)[-1]}:{frame.start_line}")
+            return outs, out_dims
+
+        return batch
+
+    saved = {prim: rules[prim] for prim in carries}
+    try:
+        for prim, rule in saved.items():
+            rules[prim] = watched(prim, rule)
+        jax.make_jaxpr(fun)(*args)
+    finally:
+        rules.update(saved)
+    return sorted(set(late))
+
+
+def test_loop_carries_are_batched_from_the_start_under_vmap(shapes):
+    """Tracing the vmapped GMDS and frontier solvers batches every loop body once: no loop of
+    the library starts with a constant carry that its body makes batched (each such loop
+    doubled the tracing of everything nested in it; ``_ops.batched_like``)."""
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 12), gj.sampled(b, 12)
+    opts = gj.GMDSOptions(rounds=1, coarse_rounds=1)
+    pairs = (gj.stack([A, B]), gj.stack([B, A]))
+    gh = jax.vmap(lambda X, Y: solve_gh(X, Y, opts).distance)
+    assert _loops_batched_late(gh, *pairs) == []
+    frontier = jax.vmap(
+        lambda X, Y: gj.solve_partial(X, Y, jnp.array([0.0, 0.1]), opts, gj.PartialOptions())
+    )
+    assert _loops_batched_late(frontier, *pairs) == []

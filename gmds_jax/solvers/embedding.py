@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .._ops import sum_last, total
+from .._ops import batched_like, sum_last, total
 from ..problems import Sampled
 
 __all__ = [
@@ -286,7 +286,9 @@ def sweep(
     # then materialised before the hop reads them.  (Fused into one body, XLA's CPU backend
     # folds the per-pair line search into the hop's gathers and repeats it for every gathered
     # element: 10× slower hops in the partial solver.)
-    no_hop = (jnp.zeros_like(targets[:, :n]), jnp.zeros_like(targets[:, n:])) * 2
+    no_hop = batched_like(
+        (jnp.zeros_like(targets[:, :n]), jnp.zeros_like(targets[:, n:])) * 2, targets
+    )
     carry = jax.lax.fori_loop(
         0, 2 * n_sweeps, lambda k, c: jax.lax.cond(k % 2 == 0, step, hop, c), (state, no_hop)
     )

@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import finite_number, positive_int
+from .._ops import batched_like
 from ..losses import LInf, Loss, as_loss, linf_schedule
 from ..objective import (
     Parts,
@@ -322,7 +323,7 @@ def irls(
         g,
         terms,
         (f.points, g.points, score),
-        jnp.asarray(jnp.inf, DA.dtype),
+        batched_like(jnp.asarray(jnp.inf, DA.dtype), score),
         history,
     )
     *_, best, _, history = jax.lax.while_loop(running, body, start)

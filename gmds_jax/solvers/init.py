@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._ops import batched_like
 from ..objective import Parts
 from ..problems import Sampled
 
@@ -185,11 +186,14 @@ def _merge(corr, dis, DA, DC, single):
         alive = alive.at[t].set(False).at[partner].set(alive[partner] & ~merged)
         return alive, out, out_dis, n_out + merged.astype(jnp.int32)
 
-    init = (
-        jnp.isfinite(dis),
-        jnp.full((E // 2, n0), -1, corr.dtype),
-        jnp.full((E // 2,), jnp.inf, dis.dtype),
-        jnp.int32(0),
+    init = batched_like(
+        (
+            jnp.isfinite(dis),
+            jnp.full((E // 2, n0), -1, corr.dtype),
+            jnp.full((E // 2,), jnp.inf, dis.dtype),
+            jnp.int32(0),
+        ),
+        dis,
     )
     _, out, out_dis, _ = jax.lax.fori_loop(0, E, step, init)
     return out, out_dis

@@ -28,6 +28,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._checks import finite_number, positive_int
+from .._ops import batched_like
 from ..losses import GemanMcClure
 from ..objective import (
     Parts,
@@ -273,9 +274,8 @@ def _peel(residuals, weights, lam):
         )
 
     keep0 = jnp.ones_like(weights)
-    keep, _, _ = jax.lax.fori_loop(
-        0, weights.shape[0], drop, (keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool))
-    )
+    start = batched_like((keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool)), C)
+    keep, _, _ = jax.lax.fori_loop(0, weights.shape[0], drop, start)
     return keep[:n], keep[n:]
 
 
@@ -296,9 +296,8 @@ def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
         return left.at[worst].set(0.0), order.at[k].set(worst.astype(order.dtype))
 
     size = weights.shape[0]
-    _, order = jax.lax.fori_loop(
-        0, size, take, (jnp.ones_like(weights), jnp.zeros(size, jnp.int32))
-    )
+    start = batched_like((jnp.ones_like(weights), jnp.zeros(size, jnp.int32)), C)
+    _, order = jax.lax.fori_loop(0, size, take, start)
     return order
 
 
@@ -492,6 +491,7 @@ def solve_partial(
         start = candidate(f0, g0, whole_a, whole_b)[:-1] + (jnp.asarray(jnp.inf, dtype),)
     else:  # the Gromov-Hausdorff maps (the λ = 0 problem), fresh
         start = candidate(*_fresh(parts(whole_a, whole_b)), whole_a, whole_b)
+    start = batched_like(start, A.measure)
     _, (eps, partiality, m_a, m_b, f, g, converged) = jax.lax.scan(frontier_point, start, lambdas)
     return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g, converged)
 
