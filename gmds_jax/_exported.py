@@ -126,6 +126,11 @@ class ExportedCache:
             exported = jax.export.deserialize(blob)
         except Exception:  # absent, truncated, or from an incompatible JAX: export (again)
             exported = None
+        else:
+            try:  # last used now: the cache's pruning removes the longest unused first
+                os.utime(path)
+            except OSError:
+                pass
         if exported is None:
             exported, out_tree = self._export(static, treedef, leaves)
             self._store(path, exported, out_tree)

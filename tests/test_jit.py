@@ -90,6 +90,10 @@ def test_persistent_compilation_cache_is_configured_and_written(tmp_path, monkey
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     assert run(GMDS_JAX_COMPILATION_CACHE=str(folder)) == str(folder)
     assert any(folder.iterdir()), "no program was written to the cache"
+    stale = folder / "jit_old-0-cache"  # an entry of an earlier version, never used again
+    stale.write_bytes(b"x" * 1000)
+    run(GMDS_JAX_COMPILATION_CACHE=str(folder), GMDS_JAX_COMPILATION_CACHE_MAX_SIZE="500")
+    assert not stale.exists(), "a folder over its bound was not pruned at import"
     assert run(GMDS_JAX_COMPILATION_CACHE="off") == "None"
     mine = tmp_path / "mine"
     assert run(GMDS_JAX_COMPILATION_CACHE=str(folder), JAX_COMPILATION_CACHE_DIR=str(mine)) == str(
@@ -132,8 +136,63 @@ def test_traced_programs_are_kept_between_processes_and_rebuilt_when_damaged(tmp
         return out.stdout.split()
 
     assert run() == ["1", "102.0", "(5,)"]  # 0³ + … + 4³ + 2, traced once
-    assert run() == ["0", "102.0", "(5,)"]  # loaded: not traced
     (stored,) = (tmp_path / "xla" / "gmds_jax_exported").iterdir()
+    os.utime(stored, (1e9, 1e9))  # written in 2001
+    assert run() == ["0", "102.0", "(5,)"]  # loaded: not traced
+    assert stored.stat().st_mtime > 1.7e9  # and marked as used now, for the cache's pruning
     stored.write_bytes(stored.read_bytes()[:100])
     assert run() == ["1", "102.0", "(5,)"]  # damaged: traced again ...
     assert run() == ["0", "102.0", "(5,)"]  # ... and rewritten
+
+
+def test_cache_pruning_removes_the_oldest_entries_down_to_three_quarters(tmp_path):
+    """Over its bound, the cache folder loses its oldest entries (a JAX entry with its atime
+    companion, traced programs) until it holds 3/4 of the bound; other files stay."""
+    import os
+
+    from gmds_jax._cache import prune_cache
+
+    exported = tmp_path / "gmds_jax_exported"
+    exported.mkdir()
+    entries = []
+    for k in range(6):  # six entries of 100 bytes, entry k written at time 1000 k
+        path = tmp_path / f"jit_f-{k}-cache" if k % 2 == 0 else exported / f"{k}.bin"
+        path.write_bytes(b"x" * 100)
+        companion = tmp_path / f"jit_f-{k}-atime" if k % 2 == 0 else None
+        for p in (path, companion):
+            if p is not None:
+                if not p.exists():
+                    p.write_bytes(b"t")
+                os.utime(p, (1000.0 * k, 1000.0 * k))
+        entries.append((path, companion))
+    other = tmp_path / "notes.txt"
+    other.write_bytes(b"y" * 1000)
+    assert prune_cache(str(tmp_path), 600) == 0  # within the bound: nothing removed
+    assert prune_cache(str(tmp_path), None) == 0  # unlimited
+    assert prune_cache(str(tmp_path), 500) == 300  # 600 > 500: down to ≤ 375
+    for k, (path, companion) in enumerate(entries):
+        assert path.exists() == (k >= 3), k
+        if companion is not None:
+            assert companion.exists() == (k >= 3), k
+    assert other.exists()
+
+
+def test_cache_size_setting(monkeypatch):
+    """GMDS_JAX_COMPILATION_CACHE_MAX_SIZE: bytes with an optional binary suffix, or
+    unlimited; anything else warns and gives the default."""
+    from gmds_jax._cache import DEFAULT_MAX_BYTES, MAX_SIZE_ENV, max_cache_bytes
+
+    for setting, expected in [
+        ("", DEFAULT_MAX_BYTES),
+        ("4G", 4 * 2**30),
+        ("500m", 500 * 2**20),
+        ("1.5GiB", int(1.5 * 2**30)),
+        ("12345", 12345),
+        ("unlimited", None),
+    ]:
+        monkeypatch.setenv(MAX_SIZE_ENV, setting)
+        assert max_cache_bytes() == expected, setting
+    for bad in ("lots", "-3G"):
+        monkeypatch.setenv(MAX_SIZE_ENV, bad)
+        with pytest.warns(UserWarning, match=MAX_SIZE_ENV):
+            assert max_cache_bytes() == DEFAULT_MAX_BYTES
