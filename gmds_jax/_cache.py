@@ -31,6 +31,8 @@ import warnings
 
 import jax
 
+from ._exported import FOLDER_NAME
+
 __all__ = [
     "ENV",
     "MAX_SIZE_ENV",
@@ -45,9 +47,6 @@ MAX_SIZE_ENV = "GMDS_JAX_COMPILATION_CACHE_MAX_SIZE"
 DEFAULT_MAX_BYTES = 4 * 2**30
 _OFF = {"0", "off", "false", "no", "none", "disabled"}
 _UNITS = {"": 1, "B": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
-#: the files of the folder that pruning may remove: JAX's entries (``<key>-cache`` and the
-#: ``<key>-atime`` of its own LRU eviction, removed together) and the traced programs.
-_EXPORTED = "gmds_jax_exported"
 
 
 def user_cache_dir(kind: str) -> str:
@@ -133,28 +132,22 @@ def max_cache_bytes() -> int | None:
 
 
 def _entries(path: str) -> list[tuple[float, int, list[str]]]:
-    """(time, bytes, files) of each removable entry of a cache folder (see ``_EXPORTED``)."""
-    found, companions = [], {}
-    with os.scandir(path) as it:
-        for e in it:
-            if e.is_file() and e.name.endswith("-atime"):
-                companions[e.name[: -len("-atime")]] = e.path
-    for folder, keep in (
-        (path, lambda n: n.endswith("-cache")),
-        (os.path.join(path, _EXPORTED), lambda n: n.endswith(".bin")),
-    ):
+    """(time, bytes, files) of each entry of a cache folder that pruning may remove: JAX's
+    ``<key>-cache`` files (with the ``<key>-atime`` of JAX's own LRU eviction, if any, removed
+    together) and the traced programs ``FOLDER_NAME/*.bin``."""
+    found = []
+    for folder, suffix in ((path, "-cache"), (os.path.join(path, FOLDER_NAME), ".bin")):
         if not os.path.isdir(folder):
             continue
         with os.scandir(folder) as it:
             for e in it:
-                if not (e.is_file() and keep(e.name)):
-                    continue
-                st = e.stat()
-                files, size = [e.path], st.st_size
-                atime = companions.get(e.name[: -len("-cache")]) if folder == path else None
-                if atime is not None:
-                    files.append(atime)
-                found.append((st.st_mtime, size, files))
+                if e.is_file() and e.name.endswith(suffix):
+                    st = e.stat()
+                    atime = e.path[: -len(suffix)] + "-atime"
+                    files = [e.path] + (
+                        [atime] if suffix == "-cache" and os.path.exists(atime) else []
+                    )
+                    found.append((st.st_mtime, st.st_size, files))
     return found
 
 

@@ -26,7 +26,10 @@ import jax
 
 from ._files import source_digest
 
-__all__ = ["ExportedCache", "folder"]
+__all__ = ["ExportedCache", "folder", "FOLDER_NAME"]
+
+#: the subfolder of the compilation cache that holds the traced programs.
+FOLDER_NAME = "gmds_jax_exported"
 
 
 def folder() -> str | None:
@@ -35,7 +38,7 @@ def folder() -> str | None:
     cache = jax.config.jax_compilation_cache_dir
     if not cache or importlib.util.find_spec("flatbuffers") is None:
         return None
-    return os.path.join(cache, "gmds_jax_exported")
+    return os.path.join(cache, FOLDER_NAME)
 
 
 class ExportedCache:
