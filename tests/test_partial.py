@@ -382,3 +382,31 @@ def test_loop_carries_are_batched_from_the_start_under_vmap(shapes):
         lambda X, Y: gj.solve_partial(X, Y, jnp.array([0.0, 0.1]), opts, gj.PartialOptions())
     )
     assert _loops_batched_late(frontier, *pairs) == []
+
+
+def _irls_loops(jaxpr) -> int:
+    """How many IRLS loops (``gh.irls``'s while loop) a jaxpr holds, counted recursively."""
+    from jax._src import source_info_util
+
+    count = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "while":
+            frame = source_info_util.user_frame(eqn.source_info.traceback)
+            count += frame is not None and frame.function_name == "irls"
+        count += sum(_irls_loops(sub) for sub in _subjaxprs(eqn))
+    return count
+
+
+def test_frontier_program_holds_each_solver_once(shapes):
+    """The frontier's program (what compiles) holds the robust GMDS, one fresh GMDS and one warm
+    IRLS: the ranked start is the alternation loop's first turn, not copies of its solves (it
+    was 3 GMDS and 2 warm IRLS, a fifth more to compile)."""
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 12), gj.sampled(b, 12)
+    opts = gj.GMDSOptions(rounds=1, coarse_rounds=1)
+    per_gmds = _irls_loops(jax.make_jaxpr(lambda X, Y: solve_gh(X, Y, opts).distance)(A, B).jaxpr)
+    assert per_gmds >= 1
+    frontier = jax.make_jaxpr(
+        lambda X, Y: gj.solve_partial(X, Y, jnp.array([0.0, 0.1]), opts, gj.PartialOptions())
+    )(A, B).jaxpr
+    assert _irls_loops(frontier) == 2 * per_gmds + 1

@@ -401,65 +401,74 @@ def solve_partial(
         by_residual = _worst_first(A, B, robust.f, robust.g)
         by_distribution = jnp.argsort(-_distribution_scores(A, B))
 
-    def ranked_start(lam):
-        """The better of two starting parts, each leaving out the worst-ranked samples that
-        fit in λ: by residual, with the robust maps refined for it (warm IRLS after
-        relocation); by distance distribution, with fresh maps (the whole GMDS with the
-        part's terms).  The first finds missing limbs more often, the second extra parts."""
-        keep = _ranked_parts(by_residual, weights, lam)
-        m_a, m_b = keep[:n], keep[n:]
-        P = parts(m_a, m_b)
-        (f, g, _), _ = irls(
-            A,
-            B,
-            _relocate(robust.f, A, B, m_a, P.field_b),
-            _relocate(robust.g, B, A, m_b, P.field_a),
-            opts,
-            opts.rounds,
-            P,
-        )
-        keep = _ranked_parts(by_distribution, weights, lam)
-        return keep_better(
-            candidate(f, g, m_a, m_b),
-            candidate(*_fresh(parts(keep[:n], keep[n:])), keep[:n], keep[n:]),
-        )
-
     def frontier_point(best, lam):
         floor = 1.0 - lam
-        if popts.ranked_start > 0:  # the previous λ's best competes with the ranked start
-            best = keep_better(best, ranked_start(lam))
+        ranked = popts.ranked_start > 0
+        if ranked:
+            # Two starting parts, each leaving out the worst-ranked samples that fit in λ: by
+            # residual, with the robust maps refined for it (warm IRLS after relocation); by
+            # distance distribution, with fresh maps.  The first finds missing limbs more
+            # often, the second extra parts.  They are the first turn of the loop below (k = 0),
+            # so that the warm IRLS and the fresh GMDS are the alternations' own: one program
+            # instance of each instead of two (a fifth of the frontier's compilation).
+            by_residual_keep = _ranked_parts(by_residual, weights, lam)
+            by_distribution_keep = _ranked_parts(by_distribution, weights, lam)
 
         def alternate(k, carry):
-            (f, g, m_a, m_b, _, eps), best, _ = carry
-            P = parts(m_a, m_b)
+            state, best, _ = carry
+            f, g, m_a, m_b, _, _ = state
+            start = (k == 0) if ranked else False  # the ranked start's turn
+            a = k - 1 if ranked else k  # the alternation's index
+            if ranked:
+                pick = lambda x, y: jax.tree.map(lambda u, v: jnp.where(start, u, v), x, y)  # noqa: E731
+                warm_maps, warm_keep = pick(
+                    ((robust.f, robust.g), by_residual_keep),
+                    ((f, g), jnp.concatenate([m_a, m_b])),
+                )
+                fresh_keep = pick(by_distribution_keep, jnp.concatenate([m_a, m_b]))
+            else:
+                warm_maps, warm_keep = (f, g), jnp.concatenate([m_a, m_b])
+                fresh_keep = warm_keep
+            P_warm = parts(warm_keep[:n], warm_keep[n:])
+            P_fresh = parts(fresh_keep[:n], fresh_keep[n:])
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
             # and, after a peeling (new parts), fresh.  The predicate depends on k alone: under
             # vmap a batched predicate turns the conditional into a select, which would run the
             # fresh solve at every alternation.
-            fresh_f, fresh_g = jax.lax.cond(k % 2 == 1, lambda: _fresh(P), lambda: (f, g))
+            fresh_f, fresh_g = jax.lax.cond(
+                start | (a % 2 == 1), lambda: _fresh(P_fresh), lambda: (f, g)
+            )
             (warm_f, warm_g, _), _ = irls(
                 A,
                 B,
-                _relocate(f, A, B, m_a, P.field_b),
-                _relocate(g, B, A, m_b, P.field_a),
+                _relocate(warm_maps[0], A, B, warm_keep[:n], P_warm.field_b),
+                _relocate(warm_maps[1], B, A, warm_keep[n:], P_warm.field_a),
                 opts,
                 opts.rounds,
-                P,
+                P_warm,
             )
-            state = keep_better(
-                candidate(fresh_f, fresh_g, m_a, m_b), candidate(warm_f, warm_g, m_a, m_b)
-            )
+            fresh = candidate(fresh_f, fresh_g, fresh_keep[:n], fresh_keep[n:])
+            warm = candidate(warm_f, warm_g, warm_keep[:n], warm_keep[n:])
+            state = keep_better(fresh, warm)  # ties: the fresh maps
+            if ranked:  # ties at the start: the refined robust maps
+                state = pick(keep_better(warm, fresh), state)
             best = keep_better(best, state)
-            f, g, _, _, residuals, _ = state
+            if ranked:
+                state = pick(best, state)  # the start competes with the previous λ's best
+            f, g, m_a, m_b, residuals, _ = state  # m: the carry's, or the start's part
             # Alternations take turns: greedy crisp peeling (a discrete restart of the parts) and
-            # the continuous membership step.
-            m_a, m_b = jax.lax.cond(
-                k % 2 == 0,
+            # the continuous membership step; the start keeps its parts.
+            branches = [
                 lambda: _peel(residuals, weights, lam),
                 lambda: _membership_step(
                     A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts
                 ),
-            )
+            ]
+            turn = a % 2
+            if ranked:
+                branches = [lambda: (m_a, m_b)] + branches
+                turn = jnp.where(start, 0, 1 + turn)
+            m_a, m_b = jax.lax.switch(turn, branches)
             eps = fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
             if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on the exact ε
                 crisp = project_partiality(
@@ -472,12 +481,13 @@ def solve_partial(
                     jnp.where(use, crisp[n:], m_b),
                     jnp.minimum(eps, eps_crisp),
                 )
-            state = (f, g, m_a, m_b, residuals, eps)
-            return state, keep_better(best, state), best[-1]
+            new_state = (f, g, m_a, m_b, residuals, eps)
+            if ranked:
+                new_state = pick(state, new_state)
+            return new_state, keep_better(best, new_state), best[-1]
 
-        _, best, before_last = jax.lax.fori_loop(
-            0, popts.alternations, alternate, (best, best, best[-1])
-        )
+        turns = popts.alternations + (1 if ranked else 0)
+        _, best, before_last = jax.lax.fori_loop(0, turns, alternate, (best, best, best[-1]))
         f, g, m_a, m_b, _, eps = best
         # Converged at this λ: the last alternation lowered ε by less than tol (relative).
         converged = jnp.isfinite(before_last) & (before_last - eps <= opts.tol * before_last)
