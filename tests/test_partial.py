@@ -400,7 +400,7 @@ def _irls_loops(jaxpr) -> int:
 def test_frontier_program_holds_each_solver_once(shapes):
     """The frontier's program (what compiles) holds the robust GMDS, one fresh GMDS and one warm
     IRLS: the ranked start is the alternation loop's first turn, not copies of its solves (it
-    was 3 GMDS and 2 warm IRLS, a fifth more to compile)."""
+    was 3 GMDS and 2 warm IRLS, 1.6 times as long to compile)."""
     a, b, _, _ = shapes
     A, B = gj.sampled(a, 12), gj.sampled(b, 12)
     opts = gj.GMDSOptions(rounds=1, coarse_rounds=1)

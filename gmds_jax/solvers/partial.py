@@ -410,7 +410,7 @@ def solve_partial(
             # distance distribution, with fresh maps.  The first finds missing limbs more
             # often, the second extra parts.  They are the first turn of the loop below (k = 0),
             # so that the warm IRLS and the fresh GMDS are the alternations' own: one program
-            # instance of each instead of two (a fifth of the frontier's compilation).
+            # instance of each instead of two (about 40 % less of the frontier to compile).
             by_residual_keep = _ranked_parts(by_residual, weights, lam)
             by_distribution_keep = _ranked_parts(by_distribution, weights, lam)
 
