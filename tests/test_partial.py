@@ -386,7 +386,7 @@ def test_loop_carries_are_batched_from_the_start_under_vmap(shapes):
 
 def _irls_loops(jaxpr) -> int:
     """How many IRLS loops (``gh.irls``'s while loop) a jaxpr holds, counted recursively."""
-    from jax._src import source_info_util
+    source_info_util = pytest.importorskip("jax._src.source_info_util")
 
     count = 0
     for eqn in jaxpr.eqns:

@@ -419,16 +419,16 @@ def solve_partial(
             f, g, m_a, m_b, _, _ = state
             start = (k == 0) if ranked else False  # the ranked start's turn
             a = k - 1 if ranked else k  # the alternation's index
+            # The warm start's maps and parts and the fresh solve's parts: the current ones, or
+            # at the start the robust maps with the two ranked parts.
+            current = jnp.concatenate([m_a, m_b])
+            warm_maps, warm_keep, fresh_keep = (f, g), current, current
             if ranked:
                 pick = lambda x, y: jax.tree.map(lambda u, v: jnp.where(start, u, v), x, y)  # noqa: E731
-                warm_maps, warm_keep = pick(
-                    ((robust.f, robust.g), by_residual_keep),
-                    ((f, g), jnp.concatenate([m_a, m_b])),
+                warm_maps, warm_keep, fresh_keep = pick(
+                    ((robust.f, robust.g), by_residual_keep, by_distribution_keep),
+                    (warm_maps, warm_keep, fresh_keep),
                 )
-                fresh_keep = pick(by_distribution_keep, jnp.concatenate([m_a, m_b]))
-            else:
-                warm_maps, warm_keep = (f, g), jnp.concatenate([m_a, m_b])
-                fresh_keep = warm_keep
             P_warm = parts(warm_keep[:n], warm_keep[n:])
             P_fresh = parts(fresh_keep[:n], fresh_keep[n:])
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
@@ -455,35 +455,36 @@ def solve_partial(
             best = keep_better(best, state)
             if ranked:
                 state = pick(best, state)  # the start competes with the previous λ's best
-            f, g, m_a, m_b, residuals, _ = state  # m: the carry's, or the start's part
-            # Alternations take turns: greedy crisp peeling (a discrete restart of the parts) and
-            # the continuous membership step; the start keeps its parts.
-            branches = [
-                lambda: _peel(residuals, weights, lam),
-                lambda: _membership_step(
-                    A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts
-                ),
-            ]
-            turn = a % 2
-            if ranked:
-                branches = [lambda: (m_a, m_b)] + branches
-                turn = jnp.where(start, 0, 1 + turn)
-            m_a, m_b = jax.lax.switch(turn, branches)
-            eps = fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
-            if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on the exact ε
-                crisp = project_partiality(
-                    (jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor
+
+            def update_memberships(state):
+                f, g, m_a, m_b, residuals, _ = state
+                # Alternations take turns: greedy crisp peeling (a discrete restart of the parts)
+                # and the continuous membership step.
+                m_a, m_b = jax.lax.cond(
+                    a % 2 == 0,
+                    lambda: _peel(residuals, weights, lam),
+                    lambda: _membership_step(
+                        A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts
+                    ),
                 )
-                eps_crisp = fuzzy_distortion(A, B, f, g, parts(crisp[:n], crisp[n:]), residuals)
-                use = eps_crisp < eps
-                m_a, m_b, eps = (
-                    jnp.where(use, crisp[:n], m_a),
-                    jnp.where(use, crisp[n:], m_b),
-                    jnp.minimum(eps, eps_crisp),
-                )
-            new_state = (f, g, m_a, m_b, residuals, eps)
-            if ranked:
-                new_state = pick(state, new_state)
+                eps = fuzzy_distortion(A, B, f, g, parts(m_a, m_b), residuals)
+                if popts.rounding:  # the crisp parts at δ = ½ (made feasible) compete on exact ε
+                    crisp = project_partiality(
+                        (jnp.concatenate([m_a, m_b]) >= 0.5).astype(dtype), weights, floor
+                    )
+                    eps_crisp = fuzzy_distortion(A, B, f, g, parts(crisp[:n], crisp[n:]), residuals)
+                    use = eps_crisp < eps
+                    m_a, m_b, eps = (
+                        jnp.where(use, crisp[:n], m_a),
+                        jnp.where(use, crisp[n:], m_b),
+                        jnp.minimum(eps, eps_crisp),
+                    )
+                return f, g, m_a, m_b, residuals, eps
+
+            if ranked:  # the start keeps its parts (a predicate on k alone, as above)
+                new_state = jax.lax.cond(start, lambda: state, lambda: update_memberships(state))
+            else:
+                new_state = update_memberships(state)
             return new_state, keep_better(best, new_state), best[-1]
 
         turns = popts.alternations + (1 if ranked else 0)
