@@ -21,6 +21,8 @@ over μ(a) + μ(b), ``PartCase.share``; one compile for every case):
   * part membership: mean membership of the part's samples (target ≤ 0.3: left out);
   * rest membership: mean membership of the other samples (target ≥ 0.8: kept);
   * ε(share + 0.02) / ε(0) (target ≤ 0.15);
+  * the part's mean membership at the frontier point λ = share + 0.02 (≤ 0.3: the solver found
+    the part where it may leave it out, wherever eq. 14 puts the Salukwadze point);
   * with ``--nearest-class``: d_S(a, b) over d_S(a, nearest other class), the least d_S between
     a and one random pose of each other built-in class at a's pixel size, on the same λ grid
     (target < ½).
@@ -88,10 +90,20 @@ def main() -> None:
         m_part = np.r_[m_a[part_a], m_b[part_b]]
         m_rest = np.r_[m_a[~part_a], m_b[~part_b]]
         eps = np.asarray(res.epsilons)
-        ratio = float(eps[lambdas.index(s + 0.02)] / eps[0]) if eps[0] > 0 else 0.0
+        at = lambdas.index(s + 0.02)
+        ratio = float(eps[at] / eps[0]) if eps[0] > 0 else 0.0
+        # The frontier point at λ = share + 0.02, whatever eq. 14 picks: does the solver find
+        # the part when it may leave it out (the Salukwadze point may be elsewhere)?
+        ms_a, ms_b = np.asarray(res.memberships_a[at]), np.asarray(res.memberships_b[at])
+        if on_b:
+            part_at = float(ms_b[part_b].mean()) if part_b.any() else np.nan
+        else:
+            region, _ = _missing_region(case, res.points_a, lambda r: ms_a[r].mean())
+            part_at = float(ms_a[region].mean()) if region.any() else np.nan
         row = dict(
             k=k, kind=case.kind, share=s, n_part=int(m_part.size), part=float(m_part.mean()) if m_part.size else np.nan,
             strict=float(strict), rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
+            part_at_share=part_at, at_share=bool(int(res.index) == at),
         )  # fmt: skip
         if args.nearest_class:
             nearest = min(
@@ -135,7 +147,7 @@ def main() -> None:
             shown.append((case, res, part_a, part_b))
         print(
             f"case {k:3d} {case.kind:8s} share {s:.3f}  part {row['part']:.2f}  rest "
-            f"{row['rest']:.2f}  eps ratio {ratio:.2f}"
+            f"{row['rest']:.2f}  eps ratio {ratio:.2f}  part at share+0.02 {part_at:.2f}"
             + (
                 f"  d_S {row['salukwadze']:.3f} / nearest {row['nearest']:.3f}"
                 if args.nearest_class
@@ -165,6 +177,8 @@ def main() -> None:
             f"{kind:8s} part ≤ 0.3: {share_of([r['part'] for r in sel], lambda x: x <= 0.3)}; "
             f"rest ≥ 0.8: {share_of([r['rest'] for r in sel], lambda x: x >= 0.8)}; "
             f"ε ratio ≤ 0.15: {share_of([r['ratio'] for r in sel], lambda x: x <= 0.15)}; "
+            f"at λ = share + 0.02 part ≤ 0.3: {share_of([r['part_at_share'] for r in sel], lambda x: x <= 0.3)} "
+            f"(the Salukwadze point there: {share_of([r['at_share'] for r in sel], lambda x: x)}); "
             f"median part {np.nanmedian([r['part'] for r in sel]):.2f}, "
             f"rest {np.median([r['rest'] for r in sel]):.2f}, "
             f"ratio {np.median([r['ratio'] for r in sel]):.2f}"

@@ -2,7 +2,7 @@
 forms vs POT exact GW vs OTT-JAX entropic GW, with GH's certified lower bounds.
 
     python benchmarks/retrieval.py --data DIR [--classes N] [--per-class M] [--n-vertices 600] [--n-samples 50]
-        [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--no-pot] [--no-ott]
+        [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--samplings K] [--no-pot] [--no-ott]
 
 Labels come from file names ``<prefix><class>_<index>.<ext>`` (Tari-1000 ``obj12_3.pgm.png.png``,
 Kimia-99 ``trainimage4_7.png``) or, failing that, from the image's subfolder.  The subset is the
@@ -163,6 +163,12 @@ def main():
         default=[5e-3, 2e-2, 5e-2],
         help="relative ε of the OTT rows",
     )
+    ap.add_argument(
+        "--samplings", type=int, default=1,
+        help="also rows with the least value over this many intrinsic samplings "
+        "(pairwise_distances(samplings=K)) for GH L∞ and each --lp, and for POT and OTT on the same K "
+        "sample sets (the least of their values)",
+    )  # fmt: skip
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
     ap.add_argument(
@@ -196,6 +202,15 @@ def main():
     for p in args.lp:
         D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **run))
         rows.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", D, t))
+    if args.samplings > 1:
+        many = dict(run, samplings=args.samplings)
+        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", **many))
+        rows.append((f"GMDS GH L∞, least of {args.samplings} samplings (gmds_jax)", D, t))
+        for p in args.lp:
+            D, t = timed(
+                lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **many)
+            )
+            rows.append((f"GMDS GH L_p, p = {p:g}, least of {args.samplings} samplings", D, t))
     D_cf, t = timed(
         lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False)
     )
@@ -209,6 +224,18 @@ def main():
         for eps in args.ott_eps:
             D, t = timed(lambda: ott_matrix(prepared, eps))
             rows.append((f"OTT-JAX entropic GW, ε = {eps:g} (relative)", D, t + t_prep))
+    if args.samplings > 1:  # the peers on the same K sample sets, the least value kept
+        sets = [prepared] + [
+            prepare_shapes(shapes, args.n_samples, "area", sampling=k)
+            for k in range(1, args.samplings)
+        ]
+        if not args.no_pot:
+            D, t = timed(lambda: np.min([gw_matrix(s) for s in sets], axis=0))
+            rows.append((f"POT exact GW, least of {args.samplings} samplings", D, t))
+        if not args.no_ott:
+            for eps in args.ott_eps:
+                D, t = timed(lambda: np.min([ott_matrix(s, eps) for s in sets], axis=0))
+                rows.append((f"OTT-JAX, ε = {eps:g}, least of {args.samplings} samplings", D, t))
 
     K = len(shapes)
     if args.save:

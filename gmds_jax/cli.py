@@ -432,6 +432,7 @@ def _cmd_matrix(args) -> int:
         "--distance": args.distance,
         "--p": args.p,
         "--lower-bounds": args.lower_bounds or None,
+        "--samplings": args.samplings if args.samplings != 1 else None,
     }
     if args.kind != "gh" and any(v is not None for v in gh_only.values()):
         raise ValueError(
@@ -493,9 +494,15 @@ def _cmd_matrix(args) -> int:
         paths, args, args.n_samples if args.kind != "cf" else max(args.n_samples, 100)
     ) as shapes:
         if args.estimate:
-            _print_estimate(gj.pairwise.estimate(shapes, **settings))
+            plan = gj.pairwise.estimate(shapes, **settings)
+            # one sampling calibrated; each further sampling solves every pair again
+            plan.update(samplings=args.samplings, expected_s=plan["expected_s"] * args.samplings)
+            _print_estimate(plan)
             return 0
-        D = gj.pairwise_distances(shapes, checkpoint=None if args.no_resume else chunks, **settings)
+        D = gj.pairwise_distances(
+            shapes, checkpoint=None if args.no_resume else chunks, samplings=args.samplings,
+            **settings,
+        )  # fmt: skip
     if jax.process_index() != 0:  # every process has the matrix; the first writes it
         return 0
     names = [os.path.basename(p) for p in paths]
@@ -848,6 +855,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also write D.lower.npy: certified lower bounds of the GH distances (gh only)",
     )
+    p.add_argument(
+        "--samplings", type=_integer(1), default=1,
+        help="gh: solve each pair on this many intrinsic farthest-point samplings and keep the least value "
+        "(that many times the time; better retrieval, see the README; default 1)",
+    )  # fmt: skip
     p.add_argument(
         "--plot",
         metavar="SPACE.png",

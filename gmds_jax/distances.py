@@ -156,11 +156,16 @@ def check_dtypes(*shapes) -> None:
         )
 
 
-def prepared_shape(x, n_samples: int, scale: float | None = None) -> Sampled:
+def prepared_shape(x, n_samples: int, scale: float | None = None, sampling: int = 0) -> Sampled:
     """``x`` as a checked ``Sampled`` shape with ``n_samples`` samples: a ``Shape`` is
-    prepared (``sampled``), a ``Sampled`` one checked; anything else is a ``TypeError``."""
+    prepared (``sampled``, with ``sampling``), a ``Sampled`` one checked; anything else is a
+    ``TypeError``."""
     n_samples = positive_int(n_samples, "n_samples", 3)
     if isinstance(x, Sampled):
+        if sampling:
+            raise ValueError(
+                f"sampling={sampling}: a prepared (Sampled) shape has its samples already; pass Shapes"
+            )
         if x.n_samples != n_samples:
             raise ValueError(
                 f"a prepared shape has {x.n_samples} samples but n_samples={n_samples}"
@@ -172,7 +177,7 @@ def prepared_shape(x, n_samples: int, scale: float | None = None) -> Sampled:
         raise TypeError(
             f"expected a Shape (gmds_jax.load_shape) or a Sampled shape, got {type(x).__name__}"
         )
-    return sampled(x, n_samples, scale=scale)
+    return sampled(x, n_samples, scale=scale, sampling=sampling)
 
 
 def _bucketed(*xs: Sampled) -> list[Sampled]:

@@ -58,8 +58,11 @@ KINDS = ("gh", "cf", "partial")
 DISTANCES = ("linf", "lp")
 
 
-def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list[Sampled]:
-    """``Sampled`` versions of ``shapes``; ``normalize="area"`` rescales each to unit area."""
+def prepare_shapes(
+    shapes, n_samples: int = 50, normalize: str = "area", sampling: int = 0
+) -> list[Sampled]:
+    """``Sampled`` versions of ``shapes``; ``normalize="area"`` rescales each to unit area;
+    ``sampling``: which intrinsic farthest-point sampling (``gmds_jax.sampled``)."""
     if normalize not in NORMALIZATIONS:
         raise ValueError(f"normalize must be one of {NORMALIZATIONS}, got {normalize!r}")
     out = []
@@ -69,7 +72,7 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
                 raise ValueError(
                     "prepared (Sampled) shapes must already have unit area with normalize='area'"
                 )
-            out.append(prepared_shape(x, n_samples))
+            out.append(prepared_shape(x, n_samples, sampling=sampling))
         else:  # (``prepared_shape`` refuses anything but a Shape)
             area = float(np.sum(np.asarray(x.areas))) if isinstance(x, Shape) else None
             out.append(
@@ -77,6 +80,7 @@ def prepare_shapes(shapes, n_samples: int = 50, normalize: str = "area") -> list
                     x,
                     n_samples,
                     scale=1.0 / np.sqrt(area) if normalize == "area" and area else None,
+                    sampling=sampling,
                 )
             )
     return out
@@ -359,6 +363,7 @@ def pairwise_distances(
     checkpoint: str | os.PathLike | None = None,
     block_size: int | None = None,
     devices=None,
+    samplings: int = 1,
     **options,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """(K, K) symmetric matrix of distances between ``shapes`` (zero diagonal).
@@ -397,11 +402,25 @@ def pairwise_distances(
         "lp" and "linf" for "linf" (with ``loss`` given, "lp" for the losses "l2" / "lp").
       lower_bounds: also return the (K, K) matrix of ``GHResult.lower_bound`` (kind="gh"):
         ``(D, L)``, each L ≤ the L∞ distance of the same maps.
+      samplings: kind="gh": solve every pair on this many intrinsic farthest-point samplings
+        of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the sequence
+        started from the k-th sample of the default one) and keep the least value (and the
+        lower bound of that sampling): samplings × the time; better retrieval (README).  The
+        shapes are then read once into a list (or, for ``PreparedShapes``, prepared once per
+        sampling through the cache); ``Sampled`` inputs have fixed samples and are refused.
       loss, **options: as in ``gromov_hausdorff`` (``p`` included); for "partial" also
         ``lambdas``, ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    samplings = positive_int(samplings, "samplings")
+    if samplings > 1:
+        return _least_over_samplings(
+            shapes, samplings, checkpoint, kind=kind, n_samples=n_samples, normalize=normalize,
+            batch_size=batch_size, threads=threads, progress=progress, loss=loss,
+            distance=distance, lower_bounds=lower_bounds, block_size=block_size, devices=devices,
+            **options,
+        )  # fmt: skip
     batch_size = positive_int(batch_size, "batch_size")
     if block_size is not None:
         block_size = positive_int(block_size, "block_size", 2)
@@ -475,6 +494,52 @@ def pairwise_distances(
     finally:
         if spill is not None:
             shutil.rmtree(spill, ignore_errors=True)
+
+
+def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
+    """``pairwise_distances(samplings=...)``: the matrix of each sampling in turn, and per
+    pair the least value (and its sampling's lower bound)."""
+    kind, n_samples, normalize = settings["kind"], settings["n_samples"], settings["normalize"]
+    if kind != "gh":
+        raise ValueError(f"samplings={samplings}: only kind='gh' takes several samplings")
+    positive_int(n_samples, "n_samples", 3)
+    if samplings > n_samples:
+        raise ValueError(f"samplings={samplings} exceeds n_samples={n_samples}")
+    if isinstance(shapes, PreparedShapes):
+
+        def sampling(k):
+            return shapes if k == 0 else shapes.with_sampling(k)
+    else:
+        shapes = list(shapes)
+        if any(isinstance(x, Sampled) for x in shapes):
+            raise ValueError(
+                f"samplings={samplings}: prepared (Sampled) shapes have their samples already; pass Shapes"
+            )
+        if len(shapes) < 2:
+            raise ValueError(f"need at least two shapes, got {len(shapes)}")
+
+        def sampling(k):
+            return prepare_shapes(shapes, n_samples, normalize, sampling=k)
+
+    least = None
+    for k in range(samplings):
+        source = sampling(k)
+        folder = None if checkpoint is None else os.path.join(checkpoint, f"sampling-{k}")
+        try:
+            out = pairwise_distances(source, checkpoint=folder, **settings)
+        finally:
+            if source is not shapes and isinstance(source, PreparedShapes):
+                source.close()
+        D, L = out if settings["lower_bounds"] else (out, None)
+        if least is None:
+            least = (D, L)
+        else:
+            take = D < least[0]
+            least = (
+                np.where(take, D, least[0]),
+                None if L is None else np.where(take, L, least[1]),
+            )
+    return least if settings["lower_bounds"] else least[0]
 
 
 class _Run(NamedTuple):

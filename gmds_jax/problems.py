@@ -167,13 +167,18 @@ def check_distance_matrix(D: np.ndarray, V: int, what: str) -> None:
         raise ValueError(f"{what} has negative entries (min {D.min():.3g}); distances are >= 0")
 
 
-def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) -> Sampled:
+def sampled(
+    shape: Shape, n_samples: int = 50, *, scale: float | None = None, sampling: int = 0
+) -> Sampled:
     """Prepare ``shape`` for GMDS with ``n_samples`` farthest-point samples (host).
 
     The first sample is the vertex of largest eccentricity (an intrinsic choice, so the
-    sampling moves with the shape under rigid motions and bendings).  ``scale`` multiplies
-    all lengths (e.g. 1/sqrt(area) for unit-area shapes).  Everything here runs in numpy: a
-    folder of shapes of many sizes compiles nothing.
+    sampling moves with the shape under rigid motions and bendings).  ``sampling`` = k > 0
+    starts the farthest-point sequence from sample k of that sampling instead: another
+    intrinsic sampling of the same shape (``pairwise_distances(samplings=...)`` takes the
+    least distance over several).  ``scale`` multiplies all lengths (e.g. 1/sqrt(area) for
+    unit-area shapes).  Everything here runs in numpy: a folder of shapes of many sizes
+    compiles nothing.
     """
     V = shape.n_vertices
     n_samples = positive_int(n_samples, "n_samples", 3)
@@ -189,7 +194,13 @@ def sampled(shape: Shape, n_samples: int = 50, *, scale: float | None = None) ->
     dtype = D.dtype
     faces = np.asarray(shape.faces)
     areas = np.asarray(shape.areas, dtype)
-    samples = _farthest_points(D, int(n_samples), int(np.argmax(np.max(D, axis=1))))
+    sampling = positive_int(sampling, "sampling", 0)
+    if sampling >= n_samples:
+        raise ValueError(f"sampling must be below n_samples={n_samples}, got {sampling}")
+    first = int(np.argmax(np.max(D, axis=1)))
+    if sampling:
+        first = int(_farthest_points(D, sampling + 1, first)[sampling])
+    samples = _farthest_points(D, int(n_samples), first)
     cells = np.argmin(D[samples], axis=0)  # Voronoi cells (``voronoi_areas``)
     mu = np.bincount(cells, weights=areas, minlength=len(samples))
     scaled = D if s == 1.0 else D * dtype.type(s)

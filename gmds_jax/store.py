@@ -201,6 +201,7 @@ class PreparedShapes(collections.abc.Sequence):
       paths: image files (any format ``load_shape`` reads).
       n_samples: farthest-point samples per shape.
       normalize: "area" (default) rescales each shape to unit area, "none" keeps pixels.
+      sampling: which intrinsic farthest-point sampling (``gmds_jax.sampled``; default 0).
       cache: None (the per-user folder, or ``GMDS_JAX_SHAPE_CACHE``), a folder, or False
         (a temporary folder removed by ``close()``).
       **load_options: passed to ``load_shape`` (n_vertices, threshold, foreground,
@@ -212,8 +213,9 @@ class PreparedShapes(collections.abc.Sequence):
     """
 
     def __init__(
-        self, paths, *, n_samples: int = 50, normalize: str = "area", cache=None, **load_options
-    ):
+        self, paths, *, n_samples: int = 50, normalize: str = "area", sampling: int = 0, cache=None,
+        **load_options,
+    ):  # fmt: skip
         from ._checks import positive_int
 
         if normalize not in NORMALIZATIONS:
@@ -221,7 +223,11 @@ class PreparedShapes(collections.abc.Sequence):
         self.paths = [os.fspath(p) for p in paths]
         self.n_samples = positive_int(n_samples, "n_samples", 3)
         self.normalize = normalize
+        self.sampling = positive_int(sampling, "sampling", 0)
+        if self.sampling >= self.n_samples:
+            raise ValueError(f"sampling must be below n_samples={self.n_samples}, got {sampling}")
         self.load_options = dict(load_options)
+        self._cache = cache
         folder = shape_cache_dir(cache)
         self._temporary = None
         if folder is not None:
@@ -244,15 +250,23 @@ class PreparedShapes(collections.abc.Sequence):
     def __len__(self) -> int:
         return len(self.paths)
 
+    def with_sampling(self, sampling: int) -> "PreparedShapes":
+        """The same files and settings with another farthest-point ``sampling`` (its own
+        cache entries; a temporary cache of its own when this one has one)."""
+        return PreparedShapes(
+            self.paths, n_samples=self.n_samples, normalize=self.normalize, sampling=sampling,
+            cache=self._cache, **self.load_options,
+        )  # fmt: skip
+
     def __repr__(self) -> str:
-        return f"PreparedShapes({len(self)} files, n_samples={self.n_samples}, normalize={self.normalize!r}, cache={self.folder!r})"
+        sampling = f", sampling={self.sampling}" if self.sampling else ""
+        return f"PreparedShapes({len(self)} files, n_samples={self.n_samples}, normalize={self.normalize!r}{sampling}, cache={self.folder!r})"
 
     def _entry(self, k: int) -> str:
         if k not in self._keys:
             h = hashlib.sha256(file_digest(self.paths[k]).encode())
-            h.update(
-                repr((sorted(self.load_options.items()), self.n_samples, self.normalize)).encode()
-            )
+            settings = (sorted(self.load_options.items()), self.n_samples, self.normalize)
+            h.update(repr(settings + ((self.sampling,) if self.sampling else ())).encode())
             h.update(_preparation_digest().encode())
             self._keys[k] = h.hexdigest()
         # one subfolder per version of the preparing code: older versions' folders can be deleted
@@ -314,7 +328,7 @@ class PreparedShapes(collections.abc.Sequence):
                     if self.normalize == "area"
                     else None
                 )
-                x = sampled(shape, self.n_samples, scale=scale)
+                x = sampled(shape, self.n_samples, scale=scale, sampling=self.sampling)
             except ValueError as err:
                 raise ValueError(f"{path}: {err}") from None
         warned = [

@@ -1,0 +1,79 @@
+"""Several intrinsic farthest-point samplings (``sampled(sampling=k)``,
+``pairwise_distances(samplings=K)``)."""
+
+import numpy as np
+import pytest
+
+import gmds_jax as gj
+from gmds_jax.cli import main
+from gmds_jax.pairwise import prepare_shapes
+
+N = 12
+
+
+def test_sampling_k_starts_from_the_kth_sample_of_the_default_one(small_shapes):
+    for shape in small_shapes:
+        default = np.asarray(gj.sampled(shape, N).samples)
+        for k in (1, 3, N - 1):
+            other = np.asarray(gj.sampled(shape, N, sampling=k).samples)
+            assert other[0] == default[k] and len(set(other.tolist())) == N
+            # farthest-point order: each sample is the farthest from the ones before it
+            D = np.asarray(shape.geodesics)
+            for j in range(2, N):
+                nearest = D[other[:j]].min(axis=0)
+                assert nearest[other[j]] == pytest.approx(nearest.max())
+    for bad in (-1, N, 1.5, True):
+        with pytest.raises(ValueError, match="sampling"):
+            gj.sampled(small_shapes[0], N, sampling=bad)
+
+
+def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
+    shapes = small_shapes[:3]
+    kw = dict(n_samples=N, progress=False, lower_bounds=True)
+    D, L = gj.pairwise_distances(shapes, samplings=3, **kw)
+    each = [gj.pairwise_distances(prepare_shapes(shapes, N, sampling=k), **kw) for k in range(3)]
+    Ds = np.stack([d for d, _ in each])
+    Ls = np.stack([lb for _, lb in each])
+    assert np.array_equal(D, Ds.min(axis=0))
+    first = np.argmin(Ds, axis=0)  # the first sampling attaining the least value
+    assert np.array_equal(L, np.take_along_axis(Ls, first[None], 0)[0])
+    assert np.array_equal(D, D.T) and np.all(np.diag(D) == 0) and np.all(L <= D + 1e-6)
+    # A generator is read once into a list, as for one sampling.
+    lp = gj.pairwise_distances(
+        iter(shapes), samplings=2, n_samples=N, progress=False, distance="lp"
+    )
+    assert lp.shape == (3, 3) and np.array_equal(lp, lp.T)
+
+
+def test_bad_samplings_are_refused_before_any_work(small_shapes):
+    shapes = small_shapes[:2]
+    with pytest.raises(ValueError, match="only kind='gh'"):
+        gj.pairwise_distances(shapes, kind="cf", samplings=2, progress=False)
+    with pytest.raises(ValueError, match="exceeds n_samples"):
+        gj.pairwise_distances(shapes, n_samples=N, samplings=N + 1, progress=False)
+    with pytest.raises(ValueError, match="have their samples already"):
+        gj.pairwise_distances(prepare_shapes(shapes, N), n_samples=N, samplings=2, progress=False)
+    with pytest.raises(ValueError, match="samplings"):
+        gj.pairwise_distances(shapes, n_samples=N, samplings=0, progress=False)
+
+
+def test_matrix_command_with_samplings(tmp_path, capsys):
+    from PIL import Image
+
+    from .conftest import small_mask
+
+    folder = tmp_path / "shapes"
+    folder.mkdir()
+    for k in range(3):
+        Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
+    common = ["matrix", str(folder), "--n-vertices", "300", "--n-samples", str(N)]
+    assert main([*common, "--out", str(tmp_path / "one.npy")]) == 0
+    assert main([*common, "--out", str(tmp_path / "two.npy"), "--samplings", "2"]) == 0
+    one, two = np.load(tmp_path / "one.npy"), np.load(tmp_path / "two.npy")
+    assert np.all(two <= one) and np.array_equal(two, two.T)  # sampling 0 is the plain run's
+    assert not (tmp_path / ".two.npy.chunks").exists()
+    capsys.readouterr()
+    assert (
+        main([*common, "--out", str(tmp_path / "c.npy"), "--kind", "cf", "--samplings", "2"]) == 2
+    )
+    assert "--samplings" in capsys.readouterr().err
