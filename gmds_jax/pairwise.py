@@ -515,8 +515,6 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
             raise ValueError(
                 f"samplings={samplings}: prepared (Sampled) shapes have their samples already; pass Shapes"
             )
-        if len(shapes) < 2:
-            raise ValueError(f"need at least two shapes, got {len(shapes)}")
 
         def sampling(k):
             return prepare_shapes(shapes, n_samples, normalize, sampling=k)
