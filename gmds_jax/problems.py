@@ -167,6 +167,14 @@ def check_distance_matrix(D: np.ndarray, V: int, what: str) -> None:
         raise ValueError(f"{what} has negative entries (min {D.min():.3g}); distances are >= 0")
 
 
+def check_sampling(sampling, n_samples: int) -> int:
+    """``sampling`` as an int in [0, n_samples), or ``ValueError`` naming it."""
+    sampling = positive_int(sampling, "sampling", 0)
+    if sampling >= n_samples:
+        raise ValueError(f"sampling must be below n_samples={n_samples}, got {sampling}")
+    return sampling
+
+
 def sampled(
     shape: Shape, n_samples: int = 50, *, scale: float | None = None, sampling: int = 0
 ) -> Sampled:
@@ -194,9 +202,7 @@ def sampled(
     dtype = D.dtype
     faces = np.asarray(shape.faces)
     areas = np.asarray(shape.areas, dtype)
-    sampling = positive_int(sampling, "sampling", 0)
-    if sampling >= n_samples:
-        raise ValueError(f"sampling must be below n_samples={n_samples}, got {sampling}")
+    sampling = check_sampling(sampling, n_samples)
     first = int(np.argmax(np.max(D, axis=1)))
     if sampling:
         first = int(_farthest_points(D, sampling + 1, first)[sampling])

@@ -48,7 +48,7 @@ from ._cache import folder_from_env
 from ._files import atomic_path, file_digest, source_digest
 from .distances import fingerprint
 from .preprocess.mesh_cache import warning_category
-from .problems import Sampled, sampled
+from .problems import Sampled, check_sampling, sampled
 
 __all__ = [
     "ENV",
@@ -223,9 +223,7 @@ class PreparedShapes(collections.abc.Sequence):
         self.paths = [os.fspath(p) for p in paths]
         self.n_samples = positive_int(n_samples, "n_samples", 3)
         self.normalize = normalize
-        self.sampling = positive_int(sampling, "sampling", 0)
-        if self.sampling >= self.n_samples:
-            raise ValueError(f"sampling must be below n_samples={self.n_samples}, got {sampling}")
+        self.sampling = check_sampling(sampling, self.n_samples)
         self.load_options = dict(load_options)
         self._cache = cache
         folder = shape_cache_dir(cache)
