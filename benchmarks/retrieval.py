@@ -5,7 +5,8 @@ forms vs POT exact GW vs OTT-JAX entropic GW, with GH's certified lower bounds.
         [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--samplings K] [--no-pot] [--no-ott]
 
 Labels come from file names ``<prefix><class>_<index>.<ext>`` (Tari-1000 ``obj12_3.pgm.png.png``,
-Kimia-99 ``trainimage4_7.png``) or, failing that, from the image's subfolder.  The subset is the
+Kimia-99 ``trainimage4_7.png``), failing that from the image's subfolder, and failing that by
+the rule of ``gmds-jax evaluate`` (myth-tools ``centaur2.png`` → centaur).  The subset is the
 first ``--classes`` classes (sorted numerically) and the first ``--per-class`` images of each
 (sorted by index).  On the same shapes, in the same run: d_GH by GMDS
 (``pairwise_distances(kind="gh")``), canonical forms (``kind="cf"``), and POT's exact
@@ -49,7 +50,10 @@ def parse_label(root, path):
     if rel != ".":
         digits = re.findall(r"\d+", name)
         return ("", rel), int(digits[-1]) if digits else name
-    raise ValueError(f"cannot read a class label from {path!r}")
+    # the library's rule (`gmds-jax evaluate`): the name before its last -, _ or digit run
+    label = gj.metrics.labels_from_names([name])[0]
+    digits = re.findall(r"\d+", name[len(label) :])
+    return (label, ""), int(digits[0]) if digits else name
 
 
 def list_images(root, n_classes=None, per_class=None):
@@ -166,8 +170,8 @@ def main():
     ap.add_argument(
         "--samplings", type=int, default=1,
         help="also rows with the least value over this many intrinsic samplings "
-        "(pairwise_distances(samplings=K)) for GH L∞ and each --lp, and for POT and OTT on the same K "
-        "sample sets (the least of their values)",
+        "(pairwise_distances(samplings=K)) for GH L∞, each --lp and canonical forms, and for POT and "
+        "OTT on the same K sample sets (the least of their values)",
     )  # fmt: skip
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
@@ -215,6 +219,17 @@ def main():
         lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False)
     )
     rows.append(("canonical forms (gmds_jax)", D_cf, t))
+    if args.samplings > 1:
+        D, t = timed(
+            lambda: gj.pairwise_distances(
+                shapes,
+                kind="cf",
+                n_samples=args.n_samples,
+                samplings=args.samplings,
+                progress=False,
+            )
+        )
+        rows.append((f"canonical forms, least of {args.samplings} samplings", D, t))
     prepared, t_prep = timed(lambda: prepare_shapes(shapes, args.n_samples, "area"))
     D_gw = None
     if not args.no_pot:

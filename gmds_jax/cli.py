@@ -432,12 +432,13 @@ def _cmd_matrix(args) -> int:
         "--distance": args.distance,
         "--p": args.p,
         "--lower-bounds": args.lower_bounds or None,
-        "--samplings": args.samplings if args.samplings != 1 else None,
     }
     if args.kind != "gh" and any(v is not None for v in gh_only.values()):
         raise ValueError(
             f"{', '.join(k for k, v in gh_only.items() if v is not None)}: only with --kind gh"
         )
+    if args.kind == "partial" and args.samplings != 1:
+        raise ValueError("--samplings: only with --kind gh or cf")
     if args.p is not None and args.distance != "lp":
         raise ValueError("--p is the exponent of --distance lp")
     if args.kind == "cf" and args.loss != "linf":
@@ -857,7 +858,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--samplings", type=_integer(1), default=1,
-        help="gh: solve each pair on this many intrinsic farthest-point samplings and keep the least value "
+        help="gh, cf: solve each pair on this many intrinsic farthest-point samplings and keep the least value "
         "(that many times the time; better retrieval, see the README; default 1)",
     )  # fmt: skip
     p.add_argument(

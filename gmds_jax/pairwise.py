@@ -402,10 +402,10 @@ def pairwise_distances(
         "lp" and "linf" for "linf" (with ``loss`` given, "lp" for the losses "l2" / "lp").
       lower_bounds: also return the (K, K) matrix of ``GHResult.lower_bound`` (kind="gh"):
         ``(D, L)``, each L ≤ the L∞ distance of the same maps.
-      samplings: kind="gh": solve every pair on this many intrinsic farthest-point samplings
-        of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the sequence
-        started from the k-th sample of the default one) and keep the least value (and the
-        lower bound of that sampling): samplings × the time; better retrieval (README).  The
+      samplings: kind="gh" or "cf": solve every pair on this many intrinsic farthest-point
+        samplings of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the
+        sequence started from the k-th sample of the default one) and keep the least value (and
+        the lower bound of that sampling): samplings × the time; better retrieval (README).  The
         shapes are then read once into a list (or, for ``PreparedShapes``, prepared once per
         sampling through the cache); ``Sampled`` inputs have fixed samples and are refused.
       loss, **options: as in ``gromov_hausdorff`` (``p`` included); for "partial" also
@@ -500,9 +500,12 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
     """``pairwise_distances(samplings=...)``: the matrix of each sampling in turn, and per
     pair the least value (and its sampling's lower bound)."""
     kind, n_samples, normalize = settings["kind"], settings["n_samples"], settings["normalize"]
-    if kind != "gh":
-        raise ValueError(f"samplings={samplings}: only kind='gh' takes several samplings")
+    if kind == "partial":
+        raise ValueError(
+            f"samplings={samplings}: only kind='gh' and kind='cf' take several samplings"
+        )
     positive_int(n_samples, "n_samples", 3)
+    n_samples = n_samples if kind == "gh" else max(n_samples, 100)  # (cf embeds 100 samples)
     if samplings > n_samples:
         raise ValueError(f"samplings={samplings} exceeds n_samples={n_samples}")
     if isinstance(shapes, PreparedShapes):

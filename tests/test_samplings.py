@@ -45,10 +45,21 @@ def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
     assert lp.shape == (3, 3) and np.array_equal(lp, lp.T)
 
 
+def test_canonical_forms_keep_the_least_value_over_the_samplings(small_shapes):
+    shapes = small_shapes[:3]
+    kw = dict(kind="cf", n_samples=N, progress=False)
+    D = gj.pairwise_distances(shapes, samplings=2, **kw)
+    # canonical forms embed 100 samples (at least n_samples), so each sampling has 100
+    each = [gj.pairwise_distances(prepare_shapes(shapes, 100, sampling=k), **kw) for k in range(2)]
+    assert np.array_equal(D, np.minimum(*each))
+    assert np.array_equal(D, D.T) and np.all(np.diag(D) == 0)
+    assert not np.array_equal(each[0], each[1])  # the second sampling is another one
+
+
 def test_bad_samplings_are_refused_before_any_work(small_shapes):
     shapes = small_shapes[:2]
-    with pytest.raises(ValueError, match="only kind='gh'"):
-        gj.pairwise_distances(shapes, kind="cf", samplings=2, progress=False)
+    with pytest.raises(ValueError, match="only kind='gh' and kind='cf'"):
+        gj.pairwise_distances(shapes, kind="partial", samplings=2, progress=False)
     with pytest.raises(ValueError, match="exceeds n_samples"):
         gj.pairwise_distances(shapes, n_samples=N, samplings=N + 1, progress=False)
     with pytest.raises(ValueError, match="have their samples already"):
@@ -72,8 +83,11 @@ def test_matrix_command_with_samplings(tmp_path, capsys):
     one, two = np.load(tmp_path / "one.npy"), np.load(tmp_path / "two.npy")
     assert np.all(two <= one) and np.array_equal(two, two.T)  # sampling 0 is the plain run's
     assert not (tmp_path / ".two.npy.chunks").exists()
+    cf = ["--kind", "cf", "--samplings", "2"]
+    assert main([*common, "--out", str(tmp_path / "c.npy"), *cf]) == 0
+    assert main([*common, "--out", str(tmp_path / "c1.npy"), "--kind", "cf"]) == 0
+    assert np.all(np.load(tmp_path / "c.npy") <= np.load(tmp_path / "c1.npy"))
     capsys.readouterr()
-    assert (
-        main([*common, "--out", str(tmp_path / "c.npy"), "--kind", "cf", "--samplings", "2"]) == 2
-    )
+    partial = ["--kind", "partial", "--samplings", "2"]
+    assert main([*common, "--out", str(tmp_path / "p.npy"), *partial]) == 2
     assert "--samplings" in capsys.readouterr().err
