@@ -2,7 +2,9 @@
 
     python benchmarks/pairwise.py [--n-samples 25 50 100 200] [--pairs 64] [--pairs-large 8]
                                   [--batch-size 16] [--batch-sizes 1 8 32] [--repeats 3]
-                                  [--matrix-folder DIR [--matrix-shapes 30] [--matrix-vertices 1000]]
+                                  [--matrix-folder DIR [--matrix-shapes 30] [--matrix-vertices 1000]
+                                   [--matrix-samplings K] [--matrix-options "--distance lp --p 1"]
+                                   [--matrix-only]]
 
 Shapes: the built-in articulated silhouettes (5 classes × 4 poses, seed 0) at ``--n-vertices``,
 unit-area normalised as in ``pairwise_distances``.  The same random pairs are solved by
@@ -27,13 +29,17 @@ k-th file, so several classes), in fresh processes, first with an empty compilat
 prepared-shape caches of its own) and then again (warm: compiled programs and prepared shapes
 come from those caches), with each run's wall time and peak RSS (the child's ``ru_maxrss``); against POT's exact
 GW over all pairs of the same 50-sample unit-area geodesic matrices (its solve time only:
-meshing and geodesics not counted for POT).
+meshing and geodesics not counted for POT).  ``--matrix-samplings K`` runs the command with
+``--samplings K`` and gives POT the same K sample sets (K solves per pair, times summed);
+``--matrix-options`` are further options of the command (one string); ``--matrix-only`` skips
+the throughput tables.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -102,8 +108,11 @@ def pot_runner(Cs, ps, ia, ib):
     return run
 
 
-def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> None:
-    """``gmds-jax matrix`` in fresh processes (cold, then warm caches) against POT."""
+def whole_matrix(
+    folder: str, n_shapes: int, n_vertices: int, repeats: int, samplings: int = 1, options=()
+) -> None:
+    """``gmds-jax matrix`` in fresh processes (cold, then warm caches) against POT (on the same
+    ``samplings`` sample sets)."""
     paths = gj.datasets.image_paths(folder)
     step = max(1, len(paths) // n_shapes)
     chosen = paths[::step][:n_shapes]
@@ -139,6 +148,8 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
                 os.path.join(tmp, "D.npy"),
                 "--n-vertices",
                 str(n_vertices),
+                *(["--samplings", str(samplings)] if samplings > 1 else []),
+                *options,
             ]
             t0 = time.perf_counter()
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
@@ -154,13 +165,16 @@ def whole_matrix(folder: str, n_shapes: int, n_vertices: int, repeats: int) -> N
             ),
         ]
         shapes = [gj.load_shape(p, n_vertices=n_vertices) for p in chosen]
-        prepared = prepare_shapes(shapes, 50, "area")
-        Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
-        ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
-        iu, ju = np.triu_indices(len(prepared), 1)
-        t_pot = median_time(pot_runner(Cs, ps, iu, ju), repeats, warmup=False)
+        iu, ju = np.triu_indices(len(shapes), 1)
+        t_pot = 0.0
+        for k in range(samplings):
+            prepared = prepare_shapes(shapes, 50, "area", sampling=k)
+            Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
+            ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
+            t_pot += median_time(pot_runner(Cs, ps, iu, ju), repeats, warmup=False)
+    extra = " ".join([*(["--samplings", str(samplings)] if samplings > 1 else []), *options])
     print(
-        f"\n### Whole `gmds-jax matrix` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n"
+        f"\n### Whole `gmds-jax matrix {extra}` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n"
     )
     print("| run | wall s | peak RSS MB | POT exact GW on the same samples s | GMDS ÷ POT (time) |")
     print("|---|---|---|---|---|")
@@ -187,7 +201,28 @@ def main():
     )
     ap.add_argument("--matrix-shapes", type=int, default=30)
     ap.add_argument("--matrix-vertices", type=int, default=1000)
+    ap.add_argument(
+        "--matrix-samplings", type=int, default=1,
+        help="the command with --samplings K; POT on the same K sample sets",
+    )  # fmt: skip
+    ap.add_argument(
+        "--matrix-options", default="",
+        help='further options of the command, one string (e.g. "--distance lp --p 1")',
+    )  # fmt: skip
+    ap.add_argument("--matrix-only", action="store_true", help="only the whole-matrix runs")
     args = ap.parse_args()
+
+    def whole():
+        whole_matrix(
+            args.matrix_folder, args.matrix_shapes, args.matrix_vertices, args.repeats,
+            args.matrix_samplings, shlex.split(args.matrix_options),
+        )  # fmt: skip
+
+    if args.matrix_only:
+        if not args.matrix_folder:
+            ap.error("--matrix-only needs --matrix-folder")
+        whole()
+        return
 
     data = gj.datasets.make_dataset(CLASSES, 4, seed=0)
     shapes = [gj.load_shape(s.mask, n_vertices=args.n_vertices) for s in data]
@@ -280,7 +315,7 @@ def main():
     for b, P, t, first in rows:
         print(f"| {b} | {P} | {1e3 * t / P:.1f} | {P / t:.2f} | {first - t:.1f} |")
     if args.matrix_folder:
-        whole_matrix(args.matrix_folder, args.matrix_shapes, args.matrix_vertices, args.repeats)
+        whole()
 
 
 if __name__ == "__main__":
