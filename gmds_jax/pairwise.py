@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import NamedTuple
 
@@ -524,6 +525,8 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
 
     least = None
     for k in range(samplings):
+        if settings["progress"]:  # (each sampling's matrix has its own bar)
+            tqdm.write(f"sampling {k + 1} of {samplings}", file=sys.stderr)
         source = sampling(k)
         folder = None if checkpoint is None else os.path.join(checkpoint, f"sampling-{k}")
         try:

@@ -79,7 +79,10 @@ def test_matrix_command_with_samplings(tmp_path, capsys):
         Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
     common = ["matrix", str(folder), "--n-vertices", "300", "--n-samples", str(N)]
     assert main([*common, "--out", str(tmp_path / "one.npy")]) == 0
+    capsys.readouterr()
     assert main([*common, "--out", str(tmp_path / "two.npy"), "--samplings", "2"]) == 0
+    out = capsys.readouterr()
+    assert "sampling 2 of 2" in out.err and "sampling" not in out.out  # (stdout stays the result's)
     one, two = np.load(tmp_path / "one.npy"), np.load(tmp_path / "two.npy")
     assert np.all(two <= one) and np.array_equal(two, two.T)  # sampling 0 is the plain run's
     assert not (tmp_path / ".two.npy.chunks").exists()
