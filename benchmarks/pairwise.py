@@ -113,6 +113,7 @@ def whole_matrix(
 ) -> None:
     """``gmds-jax matrix`` in fresh processes (cold, then warm caches) against POT (on the same
     ``samplings`` sample sets)."""
+    extra = [*(["--samplings", str(samplings)] if samplings > 1 else []), *options]
     paths = gj.datasets.image_paths(folder)
     step = max(1, len(paths) // n_shapes)
     chosen = paths[::step][:n_shapes]
@@ -148,8 +149,7 @@ def whole_matrix(
                 os.path.join(tmp, "D.npy"),
                 "--n-vertices",
                 str(n_vertices),
-                *(["--samplings", str(samplings)] if samplings > 1 else []),
-                *options,
+                *extra,
             ]
             t0 = time.perf_counter()
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
@@ -172,9 +172,8 @@ def whole_matrix(
             Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
             ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
             t_pot += median_time(pot_runner(Cs, ps, iu, ju), repeats, warmup=False)
-    extra = " ".join([*(["--samplings", str(samplings)] if samplings > 1 else []), *options])
     print(
-        f"\n### Whole `gmds-jax matrix {extra}` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n"
+        f"\n### Whole `gmds-jax matrix {' '.join(extra)}` ({len(chosen)} shapes of {folder}, {len(iu)} pairs, ~{n_vertices} vertices, 50 samples)\n"
     )
     print("| run | wall s | peak RSS MB | POT exact GW on the same samples s | GMDS ÷ POT (time) |")
     print("|---|---|---|---|---|")

@@ -491,9 +491,7 @@ def _cmd_matrix(args) -> int:
         loss=None if args.kind == "cf" or (args.loss == "linf" and args.distance == "lp") else args.loss,
         block_size=args.block_size, devices=args.devices, **gh,
     )  # fmt: skip
-    with _prepared(
-        paths, args, args.n_samples if args.kind != "cf" else max(args.n_samples, 100)
-    ) as shapes:
+    with _prepared(paths, args, gj.pairwise.prepared_samples(args.kind, args.n_samples)) as shapes:
         if args.estimate:
             plan = gj.pairwise.estimate(shapes, **settings)
             # one sampling calibrated; each further sampling solves every pair again

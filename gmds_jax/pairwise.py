@@ -57,6 +57,14 @@ __all__ = [
 NORMALIZATIONS = ("area", "none")
 KINDS = ("gh", "cf", "partial")
 DISTANCES = ("linf", "lp")
+#: the fewest samples a canonical form (``kind="cf"``) embeds
+CF_SAMPLES = 100
+
+
+def prepared_samples(kind: str, n_samples: int) -> int:
+    """How many samples each shape is prepared with for a ``kind`` matrix: ``n_samples``, or
+    at least ``CF_SAMPLES`` for canonical forms."""
+    return max(n_samples, CF_SAMPLES) if kind == "cf" else n_samples
 
 
 def prepare_shapes(
@@ -458,7 +466,7 @@ def pairwise_distances(
         options["p"] = 2.0
     values = (distance, "lower_bound") if lower_bounds else (distance,)
     opts = gmds_options(loss, **options) if kind != "cf" else None
-    n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
+    n_prepared = prepared_samples(kind, n_samples)
     if hasattr(shapes, "__len__") and len(shapes) < 2:  # before any work (iterators: after reading)
         raise ValueError(f"need at least two shapes, got {len(shapes)}")
     spill = None
@@ -506,7 +514,7 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
             f"samplings={samplings}: only kind='gh' and kind='cf' take several samplings"
         )
     positive_int(n_samples, "n_samples", 3)
-    n_samples = n_samples if kind == "gh" else max(n_samples, 100)  # (cf embeds 100 samples)
+    n_samples = prepared_samples(kind, n_samples)
     if samplings > n_samples:
         raise ValueError(f"samplings={samplings} exceeds n_samples={n_samples}")
     if isinstance(shapes, PreparedShapes):
@@ -778,7 +786,7 @@ def estimate(
     if not isinstance(shapes, PreparedShapes):
         raise TypeError(f"estimate takes a PreparedShapes, got {type(shapes).__name__}")
     kind = settings.get("kind", "gh")
-    n_prepared = n_samples if kind != "cf" else max(n_samples, 100)
+    n_prepared = prepared_samples(kind, n_samples)
     infos = [shapes.info(k) for k in range(len(shapes))]
     if block_size is None and kind != "cf":
         block_size = _default_block_size(infos, n_prepared)

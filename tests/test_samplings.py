@@ -6,7 +6,7 @@ import pytest
 
 import gmds_jax as gj
 from gmds_jax.cli import main
-from gmds_jax.pairwise import prepare_shapes
+from gmds_jax.pairwise import CF_SAMPLES, prepare_shapes
 
 N = 12
 
@@ -39,21 +39,26 @@ def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
     assert np.array_equal(L, np.take_along_axis(Ls, first[None], 0)[0])
     assert np.array_equal(D, D.T) and np.all(np.diag(D) == 0) and np.all(L <= D + 1e-6)
     # A generator is read once into a list, as for one sampling.
-    lp = gj.pairwise_distances(
-        iter(shapes), samplings=2, n_samples=N, progress=False, distance="lp"
+    lp_kw = dict(n_samples=N, progress=False, distance="lp")
+    lp = gj.pairwise_distances(iter(shapes), samplings=3, **lp_kw)
+    each = np.stack(
+        [gj.pairwise_distances(prepare_shapes(shapes, N, sampling=k), **lp_kw) for k in range(3)]
     )
-    assert lp.shape == (3, 3) and np.array_equal(lp, lp.T)
+    assert np.array_equal(lp, each.min(axis=0)) and np.array_equal(lp, lp.T)
+    assert np.any(lp < each[0])  # here a later sampling lowers a pair: the least is not the first's
 
 
 def test_canonical_forms_keep_the_least_value_over_the_samplings(small_shapes):
     shapes = small_shapes[:3]
     kw = dict(kind="cf", n_samples=N, progress=False)
     D = gj.pairwise_distances(shapes, samplings=2, **kw)
-    # canonical forms embed 100 samples (at least n_samples), so each sampling has 100
-    each = [gj.pairwise_distances(prepare_shapes(shapes, 100, sampling=k), **kw) for k in range(2)]
+    # canonical forms embed at least CF_SAMPLES samples, so each sampling has that many
+    n = CF_SAMPLES
+    each = [gj.pairwise_distances(prepare_shapes(shapes, n, sampling=k), **kw) for k in range(2)]
     assert np.array_equal(D, np.minimum(*each))
     assert np.array_equal(D, D.T) and np.all(np.diag(D) == 0)
-    assert not np.array_equal(each[0], each[1])  # the second sampling is another one
+    # the second sampling lowers some pair (so the least is not the first sampling's matrix)
+    assert np.any(each[1] < each[0])
 
 
 def test_bad_samplings_are_refused_before_any_work(small_shapes):
