@@ -82,7 +82,8 @@ class ExportedCache:
         """Start loading (or tracing) and compiling the program for these arguments (arrays or
         ``jax.ShapeDtypeStruct``s on the default device) in a background thread, so that it
         overlaps the caller's preparation of the real inputs; a later call with inputs of those
-        shapes waits for it instead of compiling again."""
+        shapes waits for it instead of compiling again.  Returns the ``Future`` of that work
+        (its result is not the caller's to use: ``result()`` only waits)."""
         from concurrent.futures import ThreadPoolExecutor
 
         static, leaves, treedef, key = self._bind(args, kwargs)
@@ -95,6 +96,7 @@ class ExportedCache:
             pool = ThreadPoolExecutor(1)
             self._compiled[key] = pool.submit(compile_)
             pool.shutdown(wait=False)  # the thread runs on; the caller does not wait
+        return self._compiled[key]
 
     def __call__(self, *args, **kwargs):
         static, leaves, treedef, key = self._bind(args, kwargs)

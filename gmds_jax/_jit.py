@@ -23,6 +23,7 @@ import jax
 
 from ._exported import ExportedCache
 from ._exported import folder as exported_folder
+from ._memory import return_free_memory
 
 __all__ = ["jit", "compiler_options", "MAX_PROGRAMS", "programs_in_memory"]
 
@@ -76,6 +77,7 @@ class _Jitted:
             for f in _ENTRY_POINTS:
                 if f._exported is not None:
                     f._exported.clear()
+            return_free_memory()
         return out
 
     def _programs(self) -> list:
@@ -84,11 +86,12 @@ class _Jitted:
             [call for call, _ in self._exported.calls()] if self._exported is not None else []
         )
 
-    def warm(self, *args, **kwargs) -> None:
-        """Compile for these (abstract) arguments in the background (``ExportedCache.warm``);
-        nothing without the on-disk programs."""
+    def warm(self, *args, **kwargs):
+        """Compile for these (abstract) arguments in the background (``ExportedCache.warm``)
+        and return its ``Future``; nothing (None) without the on-disk programs."""
         if self._exported is not None and exported_folder() is not None:
-            self._exported.warm(*args, **kwargs)
+            return self._exported.warm(*args, **kwargs)
+        return None
 
     def lower(self, *args, **kwargs):
         return self._get().lower(*args, **kwargs)

@@ -9,6 +9,7 @@ import os
 import shutil
 import sys
 import time
+import warnings
 
 __all__ = ["main"]
 
@@ -889,7 +890,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--block-size",
         type=_integer(2),
         default=None,
-        help="shapes per block in memory (default: as many as fit 2 GiB)",
+        help="shapes per block in memory (default: as many as fit 1 GiB)",
     )
     p.add_argument(
         "--devices",
@@ -986,6 +987,16 @@ def main(argv: list[str] | None = None) -> int:
         SystemExit
     ) as exit_:  # --help (0) or a refused argument (2): a return code, as for every other error
         return exit_.code
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        # a warning as one line above the progress bar (tqdm.write), not the library's source
+        from tqdm import tqdm
+
+        tqdm.write(
+            f"gmds-jax {args.command}: {category.__name__}: {message}", file=file or sys.stderr
+        )
+
+    show_warning, warnings.showwarning = warnings.showwarning, one_line_warning
     try:
         return args.func(args)
     except (
@@ -1005,6 +1016,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    finally:
+        warnings.showwarning = show_warning
 
 
 if __name__ == "__main__":

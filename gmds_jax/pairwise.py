@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor, as_completed, wait
 from typing import NamedTuple
 
 import jax
@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 from ._checkpoint import ChunkStore
 from ._checks import positive_int
 from ._jit import jit
+from ._memory import return_free_memory
 from .distances import (
     DEFAULT_LAMBDAS,
     FACE_BUCKET,
@@ -59,6 +60,9 @@ KINDS = ("gh", "cf", "partial")
 DISTANCES = ("linf", "lp")
 #: the fewest samples a canonical form (``kind="cf"``) embeds
 CF_SAMPLES = 100
+#: a block pair's stacks up to this many bytes are read while its programs compile (or load);
+#: larger ones after, once the compiler's freed memory (a few hundred MB) is returned
+OVERLAP_BYTES = 256 << 20
 
 
 def prepared_samples(kind: str, n_samples: int) -> int:
@@ -283,6 +287,7 @@ def _stack_rows(count: int, length: int | None) -> int:
     """Rows of a block pair's stack of ``count`` shapes of a group: one or two whole blocks'
     ``length`` when that pads by at most 1/8 (the shorter last block then runs the program of
     the others: fewer programs to compile), else ``count``."""
+    count = int(count)  # a Python int: it is part of the compiled program's key (a shape)
     for whole in () if length is None else (length, 2 * length):
         if count <= whole <= count + count // 8:
             return whole
@@ -295,9 +300,11 @@ def _default_block_size(infos: list[dict], n_samples: int) -> int | None:
     return auto_block_size(len(infos), max(padded_bytes(s, n_samples) for s in padded.values()))
 
 
-def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 2.0) -> int | None:
+def auto_block_size(n_shapes: int, shape_bytes: int, memory: float = 1.0) -> int | None:
     """Shapes per block so that two blocks of padded shapes (the stacks of the block pair in
-    flight) fit in ``memory`` GiB; None (one block) when all of them do."""
+    flight) fit in ``memory`` GiB; None (one block) when all of them do.  The default, 1 GiB,
+    keeps a whole run under 2 GB with the process's base (JAX, compiled programs, batch
+    temporaries: 0.7-1.1 GB measured on Tari-1000 at 1000 vertices; README)."""
     fit = int(memory * 2**30 // max(2 * shape_bytes, 1))
     return None if fit >= n_shapes else max(fit, 2)
 
@@ -398,7 +405,7 @@ def pairwise_distances(
         (``gmds-jax matrix`` does, after writing the matrix).
       block_size: shapes per block (gh and partial): the pairs are solved one pair of blocks
         at a time, with only those shapes in memory.  Default: for ``PreparedShapes``, as many
-        as fit 2 GiB (``auto_block_size``); for other inputs all shapes in one block (given a
+        as fit 1 GiB (``auto_block_size``); for other inputs all shapes in one block (given a
         size, they are first written to a temporary folder).  The values do not depend on it.
       devices: the devices a chunk's pairs are split over (``jax.sharding.Mesh`` over the pair
         axis): default every local device (``jax.local_devices()``); a number takes the first
@@ -670,6 +677,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
     try:  # the bar is closed (its line ended) before an error propagates
         compiled = set()
         for block_pair in sorted({jobs[i][0] for i in todo}):
+            return_free_memory()  # what preparing the shapes, or the last block pair, freed
             batch = [i for i in todo if jobs[i][0] == block_pair]
             members = np.flatnonzero(np.isin(block, block_pair))
             stacks, position = {}, np.zeros(K, int)
@@ -681,21 +689,29 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
                 i: (*jobs[i][1], rows_of[jobs[i][4]], rows_of[jobs[i][5]]) for i in batch
             }  # what compiles
             warm = getattr(_gh_chunk, "warm", None)  # (None when a test wraps the solver)
-            if width == 1 and warm is not None and not isinstance(source, list):
-                # compile (or load) this block pair's new programs while its shapes are read
+            stack_bytes = sum(rows_of[g] * padded_bytes(padded[g], n_samples) for g in groups_here)
+            # Large stacks: compile (or load) the programs first and return the compiler's
+            # freed heap (a few hundred MB) before stacking, or the two add up in the peak;
+            # small ones from disk: compile while the shapes are read.
+            large = stack_bytes > OVERLAP_BYTES
+            if width == 1 and warm is not None and (large or not isinstance(source, list)):
                 like = source[int(members[0])]
-                for ga, gb, size, na, nb in {program[i] for i in batch} - compiled:
-                    index = np.zeros(size, np.int64)  # as the chunks' indices
+                warming = [
                     warm(
                         stacked_struct(like, na, padded[ga]),
                         stacked_struct(like, nb, padded[gb]),
-                        index,
-                        index,
+                        np.zeros(size, np.int64),  # as the chunks' indices
+                        np.zeros(size, np.int64),
                         opts,
                         popts,
                         lambdas,
                         values,
                     )
+                    for ga, gb, size, na, nb in {program[i] for i in batch} - compiled
+                ]
+                if large:
+                    wait([f for f in warming if f is not None])
+                    return_free_memory()
             for g in groups_here:
                 chosen = members[group[members] == g]
                 position[chosen] = np.arange(len(chosen))
@@ -735,6 +751,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
                     else:  # the first chunk of each program runs alone: one compile
                         finished(*solve(index))
                         compiled.add(program[index])
+                        return_free_memory()  # the compiler's freed heap
                 # results are written (and stored) here, in one thread
                 for future in as_completed(futures):
                     finished(*future.result())

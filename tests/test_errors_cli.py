@@ -285,3 +285,22 @@ def test_atomic_path_errors_name_the_users_path(tmp_path):
         with atomic_path(blocker / "out.npy"):
             pass
     assert str(blocker / "out.npy") in str(info.value)
+
+
+@pytest.mark.filterwarnings("default::UserWarning")
+def test_warnings_are_one_line_each_on_stderr(tmp_path, capsys, monkeypatch):
+    """A loading warning reaches the user as one line naming the command and the file (above
+    any progress bar), not as the library's source line; stdout stays the result's."""
+    from gmds_jax.preprocess import mesh_cache
+
+    monkeypatch.setenv(mesh_cache.ENV, "off")
+    yy, xx = np.mgrid[:80, :80]
+    two = ((xx - 30) ** 2 + (yy - 40) ** 2 < 20**2) | ((xx - 68) ** 2 + (yy - 40) ** 2 < 5**2)
+    path = tmp_path / "two.png"
+    Image.fromarray(np.where(two, 0, 255).astype(np.uint8)).save(path)
+    assert main(["shape", str(path), "--n-vertices", "100"]) == 0
+    out, err = capsys.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("gmds-jax shape: UserWarning: ")
+    assert "2 connected components" in lines[0] and "keeping the largest" in lines[0]
+    assert "connected components" not in out

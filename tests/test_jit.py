@@ -1,6 +1,11 @@
 """The solvers' jit wrapper: same results as jax.jit, static arguments, and (where this XLA
 knows the option) no YNNPACK library fusions in the compiled code."""
 
+import os
+import platform
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -196,3 +201,37 @@ def test_cache_size_setting(monkeypatch):
         monkeypatch.setenv(MAX_SIZE_ENV, bad)
         with pytest.warns(UserWarning, match=MAX_SIZE_ENV):
             assert max_cache_bytes() == DEFAULT_MAX_BYTES
+
+
+_HEAP_PROBE = """
+import sys, numpy as np
+from gmds_jax._memory import return_free_memory
+def rss_mb():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096 / 2**20
+# 150 MB of 64 KiB arrays (below the mmap threshold: heap) with small kept blocks between them,
+# so that freeing the arrays leaves holes inside the heap, not a free top glibc trims itself.
+big, kept = [], []
+for _ in range(2400):
+    big.append(np.ones(8192))
+    kept.append(np.ones(64))
+del big
+before = rss_mb()
+trimmed = return_free_memory()
+print(before, rss_mb(), trimmed)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc_trim")
+@pytest.mark.parametrize("setting", ["", "default"])
+def test_freed_heap_goes_back_to_the_system(setting):
+    """``return_free_memory`` hands freed heap pages back (what keeps a matrix's peak down after
+    each compilation and block pair), and ``GMDS_JAX_MALLOC=default`` leaves malloc alone."""
+    env = {**os.environ, "GMDS_JAX_MALLOC": setting}
+    out = subprocess.run(
+        [sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True, text=True, check=True
+    ).stdout.split()
+    before, after, trimmed = float(out[0]), float(out[1]), out[2] == "True"
+    if setting == "default":
+        assert not trimmed and after > before - 50
+    else:
+        assert trimmed and after < before - 100, (before, after)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import traceback
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -135,6 +136,72 @@ def test_blocks_give_the_in_memory_matrix_exactly(reference, folder, block_size)
         gj.load_shape(p, **LOAD) for p in _paths(folder)
     ]  # Shapes streamed through a spill folder
     assert np.array_equal(gj.pairwise_distances(iter(loaded), block_size=block_size, **SETTINGS), D)
+
+
+def test_large_stacks_are_read_after_their_programs_compile(reference, monkeypatch):
+    """Above ``OVERLAP_BYTES`` a block pair's programs are compiled (or loaded) before its
+    stacks are read, so the compiler's memory and the stacks do not add up; same matrix."""
+    from gmds_jax import _jit
+
+    if _jit.exported_folder() is None:
+        pytest.skip("programs compile in the background only with the compilation cache on")
+    D, shapes = reference
+    events, warm = [], pairwise._gh_chunk.warm
+
+    def warming(*args):
+        future = warm(*args)
+        events.append(("warm", future))
+        return future
+
+    def stacking(stack):  # records whether every program started so far is ready
+        def wrapped(*args, **kwargs):
+            events.append(("stack", [f.done() for kind, f in events if kind == "warm"]))
+            return stack(*args, **kwargs)
+
+        return wrapped
+
+    monkeypatch.setattr(pairwise._gh_chunk, "warm", warming)
+    monkeypatch.setattr(pairwise, "stack_loaded", stacking(pairwise.stack_loaded))
+    monkeypatch.setattr(pairwise, "stack_padded", stacking(pairwise.stack_padded))
+    monkeypatch.setattr(pairwise, "OVERLAP_BYTES", 0)
+    in_memory = [shapes[k] for k in range(len(shapes))]  # also the one-block list path
+    for source, blocks in ((shapes, 2), (in_memory, None)):
+        events.clear()
+        assert np.array_equal(gj.pairwise_distances(source, block_size=blocks, **SETTINGS), D)
+        stacked = [ready for kind, ready in events if kind == "stack"]
+        assert any(kind == "warm" for kind, _ in events) and stacked
+        assert all(all(ready) for ready in stacked)
+
+
+@pytest.mark.parametrize(
+    "source, blocks, overlap", [("store", None, None), ("store", 2, None), ("list", None, 0)]
+)
+def test_the_program_compiled_ahead_is_the_one_called(
+    reference, monkeypatch, source, blocks, overlap
+):
+    """``warm`` compiles (or loads) exactly the programs the chunks then call: a stack's row
+    count that was a numpy integer once keyed a different program, so every run compiled
+    (or loaded) its programs twice."""
+    from gmds_jax import _jit
+
+    if _jit.exported_folder() is None:
+        pytest.skip("programs compile ahead only with the compilation cache on")
+    D, shapes = reference
+    cache, keys = pairwise._gh_chunk._exported, {"warm": set(), "call": set()}
+    bind = cache._bind
+
+    def recording(args, kwargs):
+        out = bind(args, kwargs)
+        caller = "warm" if any(f.name == "warm" for f in traceback.extract_stack()) else "call"
+        keys[caller].add(out[3])
+        return out
+
+    monkeypatch.setattr(cache, "_bind", recording)
+    if overlap is not None:
+        monkeypatch.setattr(pairwise, "OVERLAP_BYTES", overlap)
+    inputs = shapes if source == "store" else [shapes[k] for k in range(len(shapes))]
+    assert np.array_equal(gj.pairwise_distances(inputs, block_size=blocks, **SETTINGS), D)
+    assert keys["warm"] and keys["warm"] == keys["call"], keys
 
 
 def test_padded_stack_rows_change_no_value(reference, monkeypatch):
