@@ -118,7 +118,8 @@ class ExportedCache:
         for part in (
             self._fun.__module__, self._fun.__qualname__, source_digest(os.path.dirname(os.path.abspath(__file__))), jax.__version__, jax.default_backend(),
             repr(sorted(self._options().items())), repr(sorted(static.items())), str(treedef),
-            repr([(getattr(x, "shape", ()), str(getattr(x, "dtype", type(x).__name__))) for x in leaves]),
+            # shapes as Python ints: a numpy dimension (np.int64(30)) would key another program
+            repr([(tuple(map(int, getattr(x, "shape", ()))), str(getattr(x, "dtype", type(x).__name__))) for x in leaves]),
         ):  # fmt: skip
             h.update(str(part).encode() + b"\0")
         return h.hexdigest()

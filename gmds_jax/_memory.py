@@ -23,6 +23,7 @@ Left alone when the user set ``MALLOC_MMAP_THRESHOLD_`` (glibc's own variable) o
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import sys
 
@@ -32,8 +33,10 @@ MMAP_THRESHOLD = 128 << 10  # bytes: glibc's initial value, kept from rising
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 
 
+@functools.cache
 def _glibc():
-    """glibc, unless the user keeps its defaults (see the module docstring) or it is absent."""
+    """glibc, unless the user keeps its defaults (see the module docstring) or it is absent;
+    looked up once per process."""
     if not sys.platform.startswith("linux") or "MALLOC_MMAP_THRESHOLD_" in os.environ:
         return None
     if os.environ.get("GMDS_JAX_MALLOC", "").strip().lower() == "default":

@@ -287,7 +287,6 @@ def _stack_rows(count: int, length: int | None) -> int:
     """Rows of a block pair's stack of ``count`` shapes of a group: one or two whole blocks'
     ``length`` when that pads by at most 1/8 (the shorter last block then runs the program of
     the others: fewer programs to compile), else ``count``."""
-    count = int(count)  # a Python int: it is part of the compiled program's key (a shape)
     for whole in () if length is None else (length, 2 * length):
         if count <= whole <= count + count // 8:
             return whole

@@ -308,8 +308,7 @@ def _stacked_fields(x: Sampled, n: int, sizes: tuple[int, int, int]) -> dict:
     for field in dataclasses.fields(x):
         a = np.asarray(getattr(x, field.name))
         widths, _ = spec.get(field.name, ([(0, 0)] * a.ndim, 0))
-        shape = (n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths))
-        out[field.name] = (tuple(int(d) for d in shape), a.dtype)  # as an array's shape
+        out[field.name] = ((n,) + tuple(d + w for d, (_, w) in zip(a.shape, widths)), a.dtype)
     return out
 
 
