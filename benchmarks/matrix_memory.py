@@ -9,7 +9,9 @@ it twice: the first run also compiles (XLA's compiler needs several hundred MB f
 second loads the programs from the persistent cache, as a user's second run does.  The memory
 model: per shape ~V_pad² · 4 bytes of stacked geodesics (5.3 MB at 1000 vertices, padded to
 1152) plus ~4 N · V · 4 bytes of sample columns; a prepared shape before stacking holds its
-own unpadded copy; and a few hundred MB of compiled programs and batch temporaries.
+own unpadded copy; and a few hundred MB of compiled programs and batch temporaries.  Shapes
+that need more than one block (1 GiB of stacks per block pair) are written to a temporary
+folder as they are prepared and read back block by block ("stacks" counts the block stacks).
 """
 
 from __future__ import annotations
@@ -52,18 +54,23 @@ def main():
     from gmds_jax import pairwise
 
     mark("import")
-    stack_padded, stacks = pairwise.stack_padded, [0]
+    stacks = [0]
 
-    def stacking(*a, **k):  # every stack of a block's shapes, as ``pairwise._matrix`` builds it
-        if stacks[0] == 0:
-            mark(f"{args.shapes} shapes prepared")
-        out = stack_padded(*a, **k)
-        stacks[0] += 1
-        if stacks[0] == 1:
-            mark("first stack built")
-        return out
+    def stacking(stack):  # every stack of a block's shapes, as ``pairwise._matrix`` builds it
+        def wrapped(*a, **k):
+            if stacks[0] == 0:
+                mark(f"{args.shapes} shapes prepared")
+            out = stack(*a, **k)
+            stacks[0] += 1
+            if stacks[0] == 1:
+                mark("first stack built")
+            return out
 
-    pairwise.stack_padded = stacking
+        return wrapped
+
+    # in memory (one block) or, beyond one block, spilled to a temporary folder and read back
+    pairwise.stack_padded = stacking(pairwise.stack_padded)
+    pairwise.stack_loaded = stacking(pairwise.stack_loaded)
     paths = gj.datasets.image_paths(args.folder)[:: args.every][: args.shapes]
     t0 = time.perf_counter()
     gj.pairwise_distances(

@@ -241,9 +241,12 @@ class _Spill:
 
     def __init__(self, prepared_iter, folder: str):
         self.folder, self.infos = folder, []
-        for k, x in enumerate(prepared_iter):
-            save_prepared(self._path(k), x)
-            self.infos.append(info_of(x))
+        for x in prepared_iter:
+            self.append(x)
+
+    def append(self, x: Sampled) -> None:
+        save_prepared(self._path(len(self.infos)), x)
+        self.infos.append(info_of(x))
 
     def _path(self, k):
         return os.path.join(self.folder, f"{k:07d}{SUFFIX}")
@@ -259,6 +262,36 @@ class _Spill:
 
     def info(self, k):
         return self.infos[k]
+
+
+def _held_or_spilled(prepared, n_samples: int, spill: bool):
+    """(source, temporary folder or None) of the prepared shapes of the iterator ``prepared``
+    (read once; dtypes checked as they come): a list while all of them fit one block
+    (``auto_block_size``), else (or with ``spill``) a ``_Spill`` in a new temporary folder,
+    which the caller removes (removed here if reading fails).  So a matrix over a list or a
+    generator holds at most about half the block budget of prepared copies at a time, as over
+    a ``PreparedShapes`` folder."""
+    held, infos, source, folder, first = [], [], None, None, None
+    try:
+        for x in prepared:
+            first = x if first is None else first
+            check_dtypes(first, x)
+            if source is not None:
+                source.append(x)
+                continue
+            held.append(x)
+            infos.append(info_of(x))
+            if spill or _default_block_size(infos, n_samples) is not None:
+                import tempfile
+
+                folder = tempfile.mkdtemp(prefix="gmds_jax_spill_")
+                source = _Spill(held, folder)
+                held = None
+    except BaseException:
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return (held, None) if source is None else (source, folder)
 
 
 def _block_length(K: int, block_size: int | None) -> int | None:
@@ -403,9 +436,12 @@ def pairwise_distances(
         matrix equals an uninterrupted run's exactly).  The caller removes it when done
         (``gmds-jax matrix`` does, after writing the matrix).
       block_size: shapes per block (gh and partial): the pairs are solved one pair of blocks
-        at a time, with only those shapes in memory.  Default: for ``PreparedShapes``, as many
-        as fit 1 GiB (``auto_block_size``); for other inputs all shapes in one block (given a
-        size, they are first written to a temporary folder).  The values do not depend on it.
+        at a time, with only those shapes in memory.  Default: as many as fit 1 GiB
+        (``auto_block_size``).  Shapes other than ``PreparedShapes`` stay in memory while they
+        all fit one block; beyond that (or given a size) they are written, as they are
+        prepared, to a temporary folder (``tempfile``'s, e.g. ``$TMPDIR``; ~5 MB per shape
+        of 1000 vertices), read back block by block and removed at the end.  The values do
+        not depend on it.
       devices: the devices a chunk's pairs are split over (``jax.sharding.Mesh`` over the pair
         axis): default every local device (``jax.local_devices()``); a number takes the first
         that many.  In a multi-process run (``jax.distributed.initialize``) each process solves
@@ -486,12 +522,15 @@ def pairwise_distances(
             source, infos = shapes, [shapes.info(k) for k in range(len(shapes))]
             if block_size is None:
                 block_size = _default_block_size(infos, n_prepared)
-        elif block_size is not None and kind != "cf":  # streamed: written to disk as prepared
-            import tempfile
-
-            spill = tempfile.mkdtemp(prefix="gmds_jax_spill_")
-            source = _Spill((prepare_shapes([x], n_prepared, normalize)[0] for x in shapes), spill)
-            infos = [source.info(k) for k in range(len(source))]
+        elif kind != "cf":  # prepared one at a time; on disk once they need blocks
+            prepared = (prepare_shapes([x], n_prepared, normalize)[0] for x in shapes)
+            source, spill = _held_or_spilled(prepared, n_prepared, block_size is not None)
+            if spill is not None:
+                infos = [source.info(k) for k in range(len(source))]
+                if block_size is None:
+                    block_size = _default_block_size(infos, n_prepared)
+            else:
+                infos = None
         else:
             source = prepare_shapes(shapes, n_prepared, normalize)  # the input is read once
             infos = None

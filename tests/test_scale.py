@@ -138,6 +138,52 @@ def test_blocks_give_the_in_memory_matrix_exactly(reference, folder, block_size)
     assert np.array_equal(gj.pairwise_distances(iter(loaded), block_size=block_size, **SETTINGS), D)
 
 
+def test_lists_beyond_one_block_are_spilled_and_streamed(reference, folder, monkeypatch):
+    """Without a block size, shapes from a list or a generator stay in memory while they fit
+    one block; beyond, they go to a temporary folder as they are prepared (no more than the
+    block budget of prepared copies held at once), are read back in blocks and the folder is
+    removed: the same matrix as in memory."""
+    D, shapes = reference
+    one = pairwise.padded_bytes((160, 300, 12), 8)  # about one of these shapes, padded
+    budget = 5 * one / 2**30  # fit = 2 shapes per block
+    auto = pairwise.auto_block_size
+    monkeypatch.setattr(
+        pairwise, "auto_block_size", lambda n, b, memory=budget: auto(n, b, memory=memory)
+    )
+    folders, spill = [], pairwise._Spill
+
+    class Recording(spill):
+        def __init__(self, prepared_iter, path):
+            held = list(prepared_iter)
+            folders.append((path, len(held)))
+            super().__init__(held, path)
+
+    monkeypatch.setattr(pairwise, "_Spill", Recording)
+    blocks = []
+    matrix = pairwise._matrix
+    monkeypatch.setattr(
+        pairwise, "_matrix", lambda *a: blocks.append(a[3]) or matrix(*a)
+    )  # the block size it ran with
+    loaded = [gj.load_shape(p, **LOAD) for p in _paths(folder)]
+    assert np.array_equal(gj.pairwise_distances(iter(loaded), **SETTINGS), D)
+    ((path, held),) = folders
+    assert (
+        held <= 4
+        and blocks
+        == [
+            pairwise._default_block_size(
+                [pairwise.info_of(shapes[k]) for k in range(len(shapes))], 8
+            )
+        ]
+        and blocks[0] is not None
+    )
+    assert not os.path.exists(path)  # removed at the end
+    monkeypatch.setattr(pairwise, "auto_block_size", auto)  # fits one block: nothing spilled
+    folders.clear(), blocks.clear()
+    assert np.array_equal(gj.pairwise_distances(loaded, **SETTINGS), D)
+    assert folders == [] and blocks == [None]
+
+
 def test_large_stacks_are_read_after_their_programs_compile(reference, monkeypatch):
     """Above ``OVERLAP_BYTES`` a block pair's programs are compiled (or loaded) before its
     stacks are read, so the compiler's memory and the stacks do not add up; same matrix."""

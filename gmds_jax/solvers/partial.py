@@ -432,11 +432,13 @@ def solve_partial(
             P_warm = parts(warm_keep[:n], warm_keep[n:])
             P_fresh = parts(fresh_keep[:n], fresh_keep[n:])
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
-            # and, after a peeling (new parts), fresh.  The predicate depends on k alone: under
-            # vmap a batched predicate turns the conditional into a select, which would run the
-            # fresh solve at every alternation.
+            # and, after a peeling (new parts), fresh.  At λ = 0 nothing can be peeled, so a
+            # later fresh solve would repeat the start's exactly: skipped.  The predicate depends
+            # on k and λ alone (shared by the pairs and roles of a batch): under vmap a batched
+            # predicate turns the conditional into a select, which would run the fresh solve at
+            # every alternation.
             fresh_f, fresh_g = jax.lax.cond(
-                start | (a % 2 == 1), lambda: _fresh(P_fresh), lambda: (f, g)
+                start | ((a % 2 == 1) & (lam > 0)), lambda: _fresh(P_fresh), lambda: (f, g)
             )
             (warm_f, warm_g, _), _ = irls(
                 A,
