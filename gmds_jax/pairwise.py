@@ -264,6 +264,20 @@ class _Spill:
         return self.infos[k]
 
 
+def _sample_geodesics(shapes, n_samples: int, normalize: str):
+    """([(N, N) sample geodesics], [``info_of``]) of ``shapes``, prepared one at a time (dtypes
+    checked as they come) and dropped once read: canonical forms (``kind="cf"``) embed the
+    sample geodesics alone, so a set of thousands of shapes holds no V × V matrix."""
+    matrices, infos, first = [], [], None
+    for x in shapes:
+        y = prepare_shapes([x], n_samples, normalize)[0]
+        first = y if first is None else first
+        check_dtypes(first, y)
+        matrices.append(np.asarray(y.sample_geodesics()))
+        infos.append(info_of(y))
+    return matrices, infos
+
+
 def _held_or_spilled(prepared, n_samples: int, spill: bool):
     """(source, temporary folder or None) of the prepared shapes of the iterator ``prepared``
     (read once; dtypes checked as they come): a list while all of them fit one block
@@ -531,9 +545,8 @@ def pairwise_distances(
                     block_size = _default_block_size(infos, n_prepared)
             else:
                 infos = None
-        else:
-            source = prepare_shapes(shapes, n_prepared, normalize)  # the input is read once
-            infos = None
+        else:  # canonical forms need only each shape's sample geodesics (N × N), kept alone
+            source, infos = _sample_geodesics(shapes, n_prepared, normalize)
         del shapes
         K = len(source)
         if K < 2:
@@ -613,12 +626,13 @@ class _Run(NamedTuple):
 
 def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, solver: tuple):
     """``pairwise_distances`` on checked arguments and a random-access ``source`` of prepared
-    shapes (a list in memory, or a store read block by block); ``solver`` = (opts, popts,
-    lambdas, values) of ``_gh_chunk``."""
+    shapes (a list in memory, or a store read block by block; for canonical forms, a list of
+    their (N, N) sample geodesics); ``solver`` = (opts, popts, lambdas, values) of
+    ``_gh_chunk``."""
     kind, n_samples, normalize, batch_size, threads, progress, checkpoint = run
     opts, popts, lambdas, values = solver
     K = len(source)
-    dtype = np.asarray(source[0].geodesics).dtype
+    dtype = (source[0] if kind == "cf" else np.asarray(source[0].geodesics)).dtype
     if lambdas is not None:
         lambdas = jax.device_put(np.asarray(lambdas, dtype))
     keys = [i["fingerprint"] for i in infos]
@@ -679,7 +693,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
         todo = unfinished({index: c[3] for index, c in chunks.items()})
         try:
             forms = (
-                jnp.stack([canonical_form(x.sample_geodesics(), 2)[0] for x in source])
+                jnp.stack([canonical_form(jnp.asarray(D_s), 2)[0] for D_s in source])
                 if todo
                 else None
             )

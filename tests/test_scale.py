@@ -13,6 +13,7 @@ import traceback
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
@@ -182,6 +183,29 @@ def test_lists_beyond_one_block_are_spilled_and_streamed(reference, folder, monk
     folders.clear(), blocks.clear()
     assert np.array_equal(gj.pairwise_distances(loaded, **SETTINGS), D)
     assert folders == [] and blocks == [None]
+
+
+def test_canonical_forms_keep_only_the_sample_geodesics(folder, monkeypatch):
+    """kind="cf" embeds the sample geodesics alone: the matrix is handed (N, N) arrays, not
+    prepared shapes (no V × V matrix held per shape), with the values of the shapes' forms."""
+    seen, matrix = [], pairwise._matrix
+    monkeypatch.setattr(
+        pairwise, "_matrix", lambda source, *a: seen.append(source) or matrix(source, *a)
+    )
+    loaded = [gj.load_shape(p, **LOAD) for p in _paths(folder)]
+    D = gj.pairwise_distances(iter(loaded), kind="cf", progress=False)
+    (source,) = seen
+    N = pairwise.CF_SAMPLES
+    assert len(source) == len(loaded)
+    assert all(isinstance(x, np.ndarray) and x.shape == (N, N) for x in source)
+    prepared = pairwise.prepare_shapes(loaded, N, "area")
+    forms = jnp.stack([gj.canonical_form(x.sample_geodesics(), 2)[0] for x in prepared])
+    keys = [store.info_of(x)["fingerprint"] for x in prepared]  # pairs solved in key order
+    a, b = np.triu_indices(len(loaded), 1)
+    in_order = np.array([keys[x] <= keys[y] for x, y in zip(a, b)])
+    i, j = np.where(in_order, a, b), np.where(in_order, b, a)
+    by_hand = np.asarray(pairwise._cf_chunk(forms, jnp.asarray(i), jnp.asarray(j)))
+    assert np.array_equal(D[i, j], by_hand.astype(D.dtype)) and np.array_equal(D, D.T)
 
 
 def test_large_stacks_are_read_after_their_programs_compile(reference, monkeypatch):
