@@ -240,19 +240,19 @@ class _Spill:
     and read back by index: a list or iterator of shapes streamed in blocks."""
 
     def __init__(self, prepared_iter, folder: str):
-        self.folder, self.infos = folder, []
+        self.folder, self.count = folder, 0
         for x in prepared_iter:
             self.append(x)
 
     def append(self, x: Sampled) -> None:
-        save_prepared(self._path(len(self.infos)), x)
-        self.infos.append(info_of(x))
+        save_prepared(self._path(self.count), x)
+        self.count += 1
 
     def _path(self, k):
         return os.path.join(self.folder, f"{k:07d}{SUFFIX}")
 
     def __len__(self):
-        return len(self.infos)
+        return self.count
 
     def __getitem__(self, k):
         loaded = load_prepared(self._path(k))
@@ -260,52 +260,53 @@ class _Spill:
             raise OSError(f"a spilled shape in {self.folder} did not read back")
         return loaded[0]
 
-    def info(self, k):
-        return self.infos[k]
+
+def _checked(prepared):
+    """The shapes of the iterator ``prepared``, each checked against the first's dtype as it
+    comes (``check_dtypes``): nothing is computed on a mixed set."""
+    first = None
+    for x in prepared:
+        first = x if first is None else first
+        check_dtypes(first, x)
+        yield x
 
 
-def _sample_geodesics(shapes, n_samples: int, normalize: str):
-    """([(N, N) sample geodesics], [``info_of``]) of ``shapes``, prepared one at a time (dtypes
-    checked as they come) and dropped once read: canonical forms (``kind="cf"``) embed the
-    sample geodesics alone, so a set of thousands of shapes holds no V × V matrix."""
-    matrices, infos, first = [], [], None
-    for x in shapes:
-        y = prepare_shapes([x], n_samples, normalize)[0]
-        first = y if first is None else first
-        check_dtypes(first, y)
-        matrices.append(np.asarray(y.sample_geodesics()))
-        infos.append(info_of(y))
+def _sample_geodesics(prepared):
+    """([(N, N) sample geodesics], [``info_of``]) of the prepared shapes of the iterator
+    ``prepared``, each dropped once read: canonical forms (``kind="cf"``) embed the sample
+    geodesics alone, so a set of thousands of shapes holds no V × V matrix."""
+    matrices, infos = [], []
+    for x in _checked(prepared):
+        matrices.append(np.asarray(x.sample_geodesics()))
+        infos.append(info_of(x))
     return matrices, infos
 
 
 def _held_or_spilled(prepared, n_samples: int, spill: bool):
-    """(source, temporary folder or None) of the prepared shapes of the iterator ``prepared``
-    (read once; dtypes checked as they come): a list while all of them fit one block
-    (``auto_block_size``), else (or with ``spill``) a ``_Spill`` in a new temporary folder,
-    which the caller removes (removed here if reading fails).  So a matrix over a list or a
-    generator holds at most about half the block budget of prepared copies at a time, as over
-    a ``PreparedShapes`` folder."""
-    held, infos, source, folder, first = [], [], None, None, None
+    """(source, [``info_of``], temporary folder or None) of the prepared shapes of the
+    iterator ``prepared`` (read once, dtypes checked as they come): a list while all of them
+    fit one block (``auto_block_size``), else (or with ``spill``) a ``_Spill`` in a new
+    temporary folder, which the caller removes (removed here if reading fails).  So a matrix
+    over a list or a generator holds at most about half the block budget of prepared copies
+    at a time, as over a ``PreparedShapes`` folder."""
+    held, infos, source, folder = [], [], None, None
     try:
-        for x in prepared:
-            first = x if first is None else first
-            check_dtypes(first, x)
+        for x in _checked(prepared):
+            infos.append(info_of(x))
             if source is not None:
                 source.append(x)
                 continue
             held.append(x)
-            infos.append(info_of(x))
             if spill or _default_block_size(infos, n_samples) is not None:
                 import tempfile
 
                 folder = tempfile.mkdtemp(prefix="gmds_jax_spill_")
-                source = _Spill(held, folder)
-                held = None
+                source, held = _Spill(held, folder), None
     except BaseException:
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
         raise
-    return (held, None) if source is None else (source, folder)
+    return (held if source is None else source), infos, folder
 
 
 def _block_length(K: int, block_size: int | None) -> int | None:
@@ -536,25 +537,21 @@ def pairwise_distances(
             source, infos = shapes, [shapes.info(k) for k in range(len(shapes))]
             if block_size is None:
                 block_size = _default_block_size(infos, n_prepared)
-        elif kind != "cf":  # prepared one at a time; on disk once they need blocks
+        else:  # prepared one at a time, as they are read
             prepared = (prepare_shapes([x], n_prepared, normalize)[0] for x in shapes)
-            source, spill = _held_or_spilled(prepared, n_prepared, block_size is not None)
-            if spill is not None:
-                infos = [source.info(k) for k in range(len(source))]
-                if block_size is None:
+            if kind == "cf":  # canonical forms need only each shape's sample geodesics
+                source, infos = _sample_geodesics(prepared)
+                block_size = None  # one list (blocks are for gh and partial)
+            else:  # in memory while they fit one block, else on disk
+                source, infos, spill = _held_or_spilled(
+                    prepared, n_prepared, block_size is not None
+                )
+                if spill is not None and block_size is None:
                     block_size = _default_block_size(infos, n_prepared)
-            else:
-                infos = None
-        else:  # canonical forms need only each shape's sample geodesics (N × N), kept alone
-            source, infos = _sample_geodesics(shapes, n_prepared, normalize)
         del shapes
         K = len(source)
         if K < 2:
             raise ValueError(f"need at least two shapes, got {K}")
-        if infos is None:
-            check_dtypes(*source)
-            infos = [info_of(x) for x in source]
-            block_size = None  # in memory: one block
         run = _Run(kind, n_samples, normalize, batch_size, threads, progress, checkpoint)
         solver = (opts, popts, lambdas, values)
         return _matrix(source, infos, run, block_size, devices, solver)

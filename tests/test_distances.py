@@ -207,6 +207,9 @@ def test_bad_input():
         )
     with pytest.raises(ValueError, match="different dtypes"):
         gj.gromov_hausdorff(small, big64, n_samples=10)
+    # checked as a list or generator is read, before any solve
+    with jax.enable_x64(True), pytest.raises(ValueError, match="different dtypes"):
+        gj.pairwise_distances(iter([small, big, big64]), n_samples=10)
     with pytest.raises(ValueError, match="kind must be"):
         gj.pairwise_distances([small, big], kind="frontier")
     with pytest.raises(ValueError, match="at least two"):
