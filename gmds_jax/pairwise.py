@@ -472,8 +472,10 @@ def pairwise_distances(
         samplings of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the
         sequence started from the k-th sample of the default one) and keep the least value (and
         the lower bound of that sampling): samplings × the time; better retrieval (README).  The
-        shapes are then read once into a list (or, for ``PreparedShapes``, prepared once per
-        sampling through the cache); ``Sampled`` inputs have fixed samples and are refused.
+        shapes are then read once into a list and prepared again for each sampling, held or
+        spilled to disk as a one-sampling matrix would hold them (``PreparedShapes``: prepared
+        once per sampling through the cache); ``Sampled`` inputs have fixed samples and are
+        refused.
       loss, **options: as in ``gromov_hausdorff`` (``p`` included); for "partial" also
         ``lambdas``, ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
@@ -583,8 +585,8 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
                 f"samplings={samplings}: prepared (Sampled) shapes have their samples already; pass Shapes"
             )
 
-        def sampling(k):
-            return prepare_shapes(shapes, n_samples, normalize, sampling=k)
+        def sampling(k):  # prepared as read, so held or spilled as one sampling's matrix needs
+            return (prepare_shapes([x], n_samples, normalize, sampling=k)[0] for x in shapes)
 
     least = None
     for k in range(samplings):

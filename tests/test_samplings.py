@@ -6,6 +6,7 @@ import pytest
 
 import gmds_jax as gj
 from gmds_jax.cli import main
+from gmds_jax.geometry.mesh import Shape
 from gmds_jax.pairwise import CF_SAMPLES, prepare_shapes
 
 N = 12
@@ -46,6 +47,50 @@ def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
     )
     assert np.array_equal(lp, each.min(axis=0)) and np.array_equal(lp, lp.T)
     assert np.any(lp < each[0])  # here a later sampling lowers a pair: the least is not the first's
+
+
+def test_each_sampling_is_held_or_spilled_like_one_matrix(small_shapes, monkeypatch):
+    """With several samplings a list's shapes are prepared again for each sampling as they are
+    read, so beyond one block each sampling's prepared shapes go to a temporary folder (never
+    all of them in memory at once) and the least matrix is the same as in memory."""
+    import equinox as eqx
+
+    from gmds_jax import pairwise
+
+    turned = [
+        eqx.tree_at(lambda x: x.vertices, x, x.vertices[:, ::-1] * np.array([-1.0, 1.0]))
+        for x in small_shapes
+    ]
+    shapes = [*small_shapes, *turned[:2]]  # 5 shapes (the last two turned by 90°)
+    kw = dict(n_samples=N, progress=False)
+    D = gj.pairwise_distances(shapes, samplings=2, **kw)  # fits one block: nothing spilled
+    auto = pairwise.auto_block_size
+    sizes = [pairwise.info_of(x) for x in prepare_shapes(shapes, N)]
+    one = max(
+        pairwise.padded_bytes(s, N)
+        for s in pairwise._groups(pairwise._size_table(sizes))[1].values()
+    )
+    monkeypatch.setattr(  # a block budget of 2 shapes
+        pairwise, "auto_block_size", lambda n, b, memory=5 * one / 2**30: auto(n, b, memory=memory)
+    )
+    made, held, spill, prepare = [0], [], pairwise._Spill, pairwise.prepared_shape
+    monkeypatch.setattr(
+        pairwise,
+        "prepared_shape",
+        lambda x, *a, **k: (
+            made.__setitem__(0, made[0] + isinstance(x, Shape)) or prepare(x, *a, **k)
+        ),
+    )
+
+    class Recording(spill):
+        def __init__(self, prepared, path):
+            held.append(made[0])  # Shapes prepared so far when the spill starts
+            super().__init__(prepared, path)
+
+    monkeypatch.setattr(pairwise, "_Spill", Recording)
+    assert np.array_equal(gj.pairwise_distances(shapes, samplings=2, **kw), D)
+    # one spill per sampling, each begun at its third prepared shape (of five)
+    assert held == [3, len(shapes) + 3]
 
 
 def test_canonical_forms_keep_the_least_value_over_the_samplings(small_shapes):
