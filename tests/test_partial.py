@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.extend.core
 import jax.numpy as jnp
@@ -47,6 +48,22 @@ def test_shape_against_itself_has_zero_frontier(shapes):
     assert float(jnp.max(r.epsilons)) <= 1e-3 * float(a.diameter)
     assert float(r.salukwadze) <= 1e-3
     assert np.all(np.asarray(r.membership_a) >= 0.99)  # nothing needs to be cut
+
+
+@pytest.mark.parametrize("turn", [False, True])
+def test_grid_not_starting_at_zero_still_cuts_nothing_from_an_isometric_copy(shapes, turn):
+    """Nothing left out is feasible at every λ: a grid that starts above 0 must not force a
+    cut (it did: the first λ started from ranked parts only, d_S(a, a) = 0.047)."""
+    a = shapes[0]
+    b = (
+        eqx.tree_at(lambda x: x.vertices, a, a.vertices[:, ::-1] * jnp.array([-1.0, 1.0]))
+        if turn
+        else a
+    )
+    r = gj.partial_similarity(a, b, lambdas=np.arange(1, 10) * 0.05)  # the default grid's size
+    assert float(jnp.max(r.epsilons)) <= 1e-3 * float(a.diameter)
+    assert float(r.salukwadze) <= 1e-3
+    assert np.all(np.asarray(r.membership_a) >= 0.99) and np.all(np.asarray(r.membership_b) >= 0.99)
 
 
 def test_extra_part_is_cut_off(shapes, bar_result):

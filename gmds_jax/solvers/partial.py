@@ -499,9 +499,10 @@ def solve_partial(
 
     whole_a, whole_b = jnp.ones(n, dtype), jnp.ones(B.n_samples, dtype)
     if popts.ranked_start > 0:
-        # No maps yet: the first λ's ranked start provides them (ε = ∞ loses every test).
-        f0, g0 = place_at_vertices(B, B.samples), place_at_vertices(A, A.samples)
-        start = candidate(f0, g0, whole_a, whole_b)[:-1] + (jnp.asarray(jnp.inf, dtype),)
+        # The robust maps on the whole shapes (nothing left out, feasible at every λ) with
+        # their exact ε: the first λ's candidates compete with them, so that no λ ends above
+        # an uncut solution when the grid does not start at λ = 0.
+        start = candidate(robust.f, robust.g, whole_a, whole_b)
     else:  # the Gromov-Hausdorff maps (the λ = 0 problem), fresh
         start = candidate(*_fresh(parts(whole_a, whole_b)), whole_a, whole_b)
     start = batched_like(start, A.measure)
