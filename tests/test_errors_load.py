@@ -357,9 +357,14 @@ def test_warnings_before_an_error_are_kept():
     specks = np.zeros((40, 40), bool)
     specks[5:9, 5:9] = specks[20:23, 20:23] = True  # two components, both too small to mesh
     with pytest.warns(UserWarning, match="2 connected components") as rec:
-        with pytest.raises(ValueError, match="too small to mesh"):
+        with pytest.raises(ValueError, match="too small to mesh.*largest of 2 4-connected"):
             gj.load_shape(specks, n_vertices=100)
     assert [w.filename for w in rec] == [__file__]
+    # a line of pixels touching only at corners is many components, and the error says so
+    diagonal = np.pad(np.eye(60, dtype=bool), 5)
+    with pytest.warns(UserWarning, match="60 connected components"):
+        with pytest.raises(ValueError, match="1 pixels .*of 60 foreground pixels.*corners"):
+            gj.load_shape(diagonal, n_vertices=100)
 
 
 # -- 6. properties -----------------------------------------------------------------------

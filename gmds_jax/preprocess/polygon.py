@@ -272,7 +272,15 @@ def mask_to_polygon(
     component = labels == keep
     area = int(component.sum())
     if area < MIN_PIXELS:
-        raise ValueError(f"shape too small to mesh: {area} pixels, the minimum is {MIN_PIXELS}")
+        pieces = (
+            f" (the largest of {n} 4-connected components of {int(sizes.sum())} foreground "
+            "pixels: pixels that touch only at corners are not connected)"
+            if n > 1
+            else ""
+        )
+        raise ValueError(
+            f"shape too small to mesh: {area} pixels{pieces}, the minimum is {MIN_PIXELS}"
+        )
     if min_hole_area is None:
         min_hole_area = max(8.0, 1e-3 * area)
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(component) & ~component)
