@@ -12,15 +12,18 @@ import pytest
 import gmds_jax as gj
 from gmds_jax import datasets
 from gmds_jax.problems import rescaled
-from gmds_jax.solvers.embedding import MeshPoints
+from gmds_jax.solvers.embedding import MeshPoints, place_at_vertices
 from gmds_jax.solvers.gh import solve_gh
 from gmds_jax.solvers.partial import (
+    ParetoSolution,
+    PartialOptions,
     _distribution_scores,
     _parts,
     _ranked_parts,
     fuzzy_distortion,
     partiality_weights,
     project_partiality,
+    salukwadze_scores,
 )
 
 N_VERTICES = 450
@@ -46,8 +49,19 @@ def test_shape_against_itself_has_zero_frontier(shapes):
     a = shapes[0]
     r = gj.partial_similarity(a, a)
     assert float(jnp.max(r.epsilons)) <= 1e-3 * float(a.diameter)
-    assert float(r.salukwadze) <= 1e-3
+    assert 0.0 <= float(r.salukwadze) <= 1e-3  # a distance: never below 0, even by rounding
     assert np.all(np.asarray(r.membership_a) >= 0.99)  # nothing needs to be cut
+
+
+def test_salukwadze_score_is_never_negative(small_shapes):
+    """With nothing left out the partiality 1 − Σ weights can round below 0 (a negative d_S
+    came out of ``gmds-jax compare man1.png man1.png``): it is clamped at 0."""
+    A = gj.sampled(small_shapes[0], 12)
+    A = eqx.tree_at(lambda x: x.measure, A, A.measure * (1 + 1e-5))  # Σ weights a hair above 1
+    ones = jnp.ones((1, 12), A.measure.dtype)
+    maps = jax.tree.map(lambda x: x[None], place_at_vertices(A, A.samples))  # the identity
+    sol = ParetoSolution(jnp.zeros(1), jnp.zeros(1), ones, ones, maps, maps, jnp.ones(1, bool))
+    assert float(salukwadze_scores(sol, A, A, PartialOptions())[0]) == 0.0
 
 
 @pytest.mark.parametrize("turn", [False, True])
@@ -62,7 +76,7 @@ def test_grid_not_starting_at_zero_still_cuts_nothing_from_an_isometric_copy(sha
     )
     r = gj.partial_similarity(a, b, lambdas=np.arange(1, 10) * 0.05)  # the default grid's size
     assert float(jnp.max(r.epsilons)) <= 1e-3 * float(a.diameter)
-    assert float(r.salukwadze) <= 1e-3
+    assert 0.0 <= float(r.salukwadze) <= 1e-3
     assert np.all(np.asarray(r.membership_a) >= 0.99) and np.all(np.asarray(r.membership_b) >= 0.99)
 
 

@@ -154,7 +154,10 @@ def salukwadze_scores(sol: ParetoSolution, A: Sampled, B: Sampled, popts: Partia
     def score(f, g, m_a, m_b):
         crisp_a, crisp_b = (m_a >= 0.5).astype(dtype), (m_b >= 0.5).astype(dtype)
         eps = fuzzy_distortion(A, B, f, g, _parts(crisp_a, crisp_b, near_a, near_b, D))
-        return eps / diameter + 1.0 - weights @ jnp.concatenate([crisp_a, crisp_b])
+        # (the partiality clamped at 0: 1 − Σ weights rounds to −1e-7 with nothing left out)
+        return eps / diameter + jnp.maximum(
+            1.0 - weights @ jnp.concatenate([crisp_a, crisp_b]), 0.0
+        )
 
     return jax.vmap(score)(sol.f, sol.g, sol.m_a, sol.m_b)
 
