@@ -14,6 +14,7 @@ from .distances import (
     canonical_form,
     canonical_forms_distance,
     evaluate_pair,
+    gh_lower_bound,
     gromov_hausdorff,
     partial_similarity,
     smooth_distance,
@@ -33,7 +34,6 @@ from .geometry.deform import Deformable
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, pad_sampled, sampled, stack
-from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
 from .store import PreparedShapes

@@ -24,7 +24,8 @@ from .geometry.mesh import Shape
 from .losses import Loss, check_loss
 from .objective import correspondence_tables, distortions, mean_distortion
 from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
-from .solvers.bounds import gh_lower_bound
+from .solvers.bounds import GRID
+from .solvers.bounds import gh_lower_bound as _gh_lower_bound
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
@@ -34,6 +35,7 @@ __all__ = [
     "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
     "canonical_form", "smooth_distance", "gmds_options", "partial_options", "DEFAULT_LAMBDAS",
     "solve_pair", "solve_partial", "evaluate_pair", "check_converged", "ConvergenceWarning",
+    "gh_lower_bound",
 ]  # fmt: skip
 
 #: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
@@ -241,7 +243,7 @@ def _evaluated(A, B, f, g, options, converged, iterations, stats) -> GHResult:
         distance=0.5 * jnp.maximum(jnp.maximum(dis_f, dis_g), dis_fg),
         dis_f=dis_f, dis_g=dis_g, dis_fg=dis_fg, stress=stress,
         lp_distance=mean_distortion(A, B, f, g, options.p),
-        lower_bound=gh_lower_bound(*correspondence_tables(A, B, f, g)),
+        lower_bound=_gh_lower_bound(*correspondence_tables(A, B, f, g)),
         converged=converged, iterations=iterations, stats=stats, **_pair_maps(A, B, f, g),
     )  # fmt: skip
 
@@ -320,10 +322,35 @@ def _in_canonical_order(A: Sampled, B: Sampled, solve):
     return solve(A, B)
 
 
+def checked_table(D, what: str):
+    """``D`` after ``check_distance_matrix`` (any square size) when it holds values; under
+    ``jit`` / ``vmap`` (a tracer) only its shape can be checked."""
+    if jnp.ndim(D) != 2 or jnp.shape(D)[0] != jnp.shape(D)[1]:
+        raise ValueError(f"{what} has shape {jnp.shape(D)}, expected a square (n, n) matrix")
+    if not isinstance(D, jax.core.Tracer):
+        check_distance_matrix(np.asarray(D), None, what)
+    return D
+
+
+def gh_lower_bound(table_x, table_y, grid: int = GRID):
+    """``gmds_jax.solvers.bounds.gh_lower_bound`` (a certified lower bound on d_GH between the
+    finite spaces with distance tables (n, n) and (m, m)) with its inputs checked first."""
+    return _gh_lower_bound(
+        checked_table(table_x, "gh_lower_bound: table_x"),
+        checked_table(table_y, "gh_lower_bound: table_y"),
+        positive_int(grid, "grid", 2),
+    )
+
+
 @jit(static_argnames=("dim", "n_iter"))
+def _canonical_form(D, dim: int, n_iter: int):
+    return smacof(D, dim, n_iter)
+
+
 def canonical_form(D, dim: int = 2, n_iter: int = 300):
     """(n, dim) canonical form of sample geodesics D (n, n) by SMACOF, and its normalised stress."""
-    return smacof(D, dim, n_iter)
+    checked_table(D, "canonical_form: D")
+    return _canonical_form(D, positive_int(dim, "dim"), positive_int(n_iter, "n_iter"))
 
 
 _rigid_hausdorff = jit(rigid_hausdorff)

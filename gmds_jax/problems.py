@@ -157,14 +157,27 @@ def _balls(to_samples: np.ndarray, area_fractions: np.ndarray, dtype):
     )
 
 
-def check_distance_matrix(D: np.ndarray, V: int, what: str) -> None:
-    """``ValueError`` unless ``D`` is a (V, V) matrix of finite, non-negative distances."""
-    if D.shape != (V, V):
-        raise ValueError(f"{what} has shape {D.shape}, expected ({V}, {V}) for {V} vertices")
+def check_distance_matrix(D: np.ndarray, V: int | None, what: str) -> None:
+    """``ValueError`` unless ``D`` is a (V, V) matrix (any square one for V None) of finite,
+    non-negative, symmetric distances with a zero diagonal (the solvers count each pair once)."""
+    if D.ndim != 2 or D.shape[0] != D.shape[1] or (V is not None and D.shape != (V, V)):
+        expected = "a square (n, n) matrix" if V is None else f"({V}, {V}) for {V} vertices"
+        raise ValueError(f"{what} has shape {D.shape}, expected {expected}")
     if not np.all(np.isfinite(D)):
-        raise ValueError(f"{what} has non-finite entries (NaN or inf: is the mesh connected?)")
-    if D.min() < 0:
+        hint = "" if V is None else " (NaN or inf: is the mesh connected?)"
+        raise ValueError(f"{what} has non-finite entries{hint}")
+    if D.size and D.min() < 0:
         raise ValueError(f"{what} has negative entries (min {D.min():.3g}); distances are >= 0")
+    # Exact geodesics are symmetric to the bit; others (fast marching) to their accuracy.
+    scale = float(np.max(D)) if D.size else 0.0
+    asymmetry = float(np.max(np.abs(D - D.T))) if D.size else 0.0
+    if asymmetry > 1e-5 * scale:
+        raise ValueError(
+            f"{what} is not symmetric (largest |D - D.T| = {asymmetry:.3g}, "
+            f"{asymmetry / scale:.2%} of the largest distance); symmetrise it, e.g. (D + D.T) / 2"
+        )
+    if D.size and float(np.max(np.abs(np.diagonal(D)))) > 1e-5 * scale:
+        raise ValueError(f"{what} has a non-zero diagonal (the distance of a point to itself is 0)")
 
 
 def check_sampling(sampling, n_samples: int) -> int:

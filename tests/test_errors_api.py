@@ -2,6 +2,7 @@
 an error from inside XLA or a silent number."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -157,6 +158,8 @@ def test_pairwise_of_non_shapes_is_a_type_error(pair, bad):
         (lambda D: D.at[3, 5].set(jnp.nan), "non-finite"),
         (lambda D: D.at[0, 1].set(jnp.inf), "non-finite"),
         (lambda D: D[:, :-1], "has shape"),
+        (lambda D: D.at[3, 5].add(0.01 * jnp.max(D)), "not symmetric.*D.T"),
+        (lambda D: D + 0.01 * jnp.max(D) * jnp.eye(D.shape[0]), "non-zero diagonal"),
     ],
 )
 def test_bad_geodesic_matrices_are_refused(pair, edit, match):
@@ -167,6 +170,26 @@ def test_bad_geodesic_matrices_are_refused(pair, edit, match):
     A = sampled(a, 50)
     with pytest.raises(ValueError, match=match):  # a prepared shape edited afterwards
         gj.gromov_hausdorff(eqx.tree_at(lambda s: s.geodesics, A, edit(A.geodesics)), b)
+
+
+@pytest.mark.parametrize(
+    "table, match",
+    [
+        (np.ones((3, 4)), "has shape"),
+        (np.full((3, 3), np.nan), "non-finite"),
+        (-np.ones((3, 3)) + np.eye(3), "negative"),
+        (np.array([[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.5, 1.0, 0.0]]), "not symmetric"),
+        (np.ones((3, 3)), "non-zero diagonal"),
+    ],
+)
+def test_bad_distance_tables_are_refused(table, match):
+    """The functions on raw distance tables check them (values only outside ``jit``)."""
+    good = jnp.array([[0.0, 1.0], [1.0, 0.0]])
+    with pytest.raises(ValueError, match="gh_lower_bound: table_y .*" + match):
+        gj.gh_lower_bound(good, jnp.asarray(table))
+    with pytest.raises(ValueError, match="canonical_form: D .*" + match):
+        gj.canonical_form(jnp.asarray(table), 2)
+    assert float(jax.jit(gj.gh_lower_bound)(good, good)) == 0.0  # traced: shapes checked only
 
 
 def test_smooth_distance_names_what_it_takes(pair):
