@@ -322,7 +322,7 @@ def _in_canonical_order(A: Sampled, B: Sampled, solve):
     return solve(A, B)
 
 
-def checked_table(D, what: str):
+def _checked_table(D, what: str):
     """``D`` after ``check_distance_matrix`` (any square size) when it holds values; under
     ``jit`` / ``vmap`` (a tracer) only its shape can be checked."""
     if jnp.ndim(D) != 2 or jnp.shape(D)[0] != jnp.shape(D)[1]:
@@ -336,8 +336,8 @@ def gh_lower_bound(table_x, table_y, grid: int = GRID):
     """``gmds_jax.solvers.bounds.gh_lower_bound`` (a certified lower bound on d_GH between the
     finite spaces with distance tables (n, n) and (m, m)) with its inputs checked first."""
     return _gh_lower_bound(
-        checked_table(table_x, "gh_lower_bound: table_x"),
-        checked_table(table_y, "gh_lower_bound: table_y"),
+        _checked_table(table_x, "gh_lower_bound: table_x"),
+        _checked_table(table_y, "gh_lower_bound: table_y"),
         positive_int(grid, "grid", 2),
     )
 
@@ -349,7 +349,7 @@ def _canonical_form(D, dim: int, n_iter: int):
 
 def canonical_form(D, dim: int = 2, n_iter: int = 300):
     """(n, dim) canonical form of sample geodesics D (n, n) by SMACOF, and its normalised stress."""
-    checked_table(D, "canonical_form: D")
+    _checked_table(D, "canonical_form: D")
     return _canonical_form(D, positive_int(dim, "dim"), positive_int(n_iter, "n_iter"))
 
 
