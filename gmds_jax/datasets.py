@@ -528,7 +528,14 @@ def part_cases(
 
     ``bases``: silhouettes (bool masks) to attach extra parts to; default the built-in
     articulated classes posed at random at ``sizes`` pixels (their limbs are what "missing"
-    cuts off, so "missing" needs the default bases).  Yields ``PartCase``s."""
+    cuts off, so "missing" needs the default bases).  Yields ``PartCase``s; ``n`` is checked
+    at the call, not at the first case."""
+    from ._checks import positive_int
+
+    return _part_cases(positive_int(n, "n", 0), seed, bases, kinds, sizes)
+
+
+def _part_cases(n: int, seed, bases, kinds, sizes):
     for k in range(n):
         rng = np.random.default_rng([seed, k])
         kind = kinds[k % len(kinds)]

@@ -17,6 +17,8 @@ __all__ = [
 def _check(D, labels):
     D = np.asarray(D, dtype=np.float64)
     labels = np.asarray(labels)
+    if labels.ndim != 1:
+        raise ValueError(f"labels must be a sequence of K labels, one per row, got {labels!r}")
     if D.ndim != 2 or D.shape[0] != D.shape[1] or D.shape[0] != len(labels):
         raise ValueError(
             f"need a square (K, K) matrix and K labels, got {D.shape} and {len(labels)}"

@@ -112,6 +112,9 @@ def test_bad_matrices_and_labels_are_refused():
         evaluate(np.where(D > 5, np.nan, D), labels)
     with pytest.raises(ValueError, match="a label of its own"):
         evaluate(D, np.arange(len(labels)))
+    for bad in (None, "abc", [labels]):  # not one label per row (None was a TypeError)
+        with pytest.raises(ValueError, match="labels must be a sequence of K labels"):
+            evaluate(D, bad)
 
 
 def _write_matrix(folder, D, names):

@@ -81,6 +81,9 @@ def test_part_cases_are_a_reproducible_family():
     assert all(c.base.sum() == horse.sum() for c in cases)
     with pytest.raises(ValueError, match="articulated"):
         next(datasets.part_cases(1, bases=[horse], kinds=("missing",)))
+    for bad in (-1, 2.5):  # refused at the call, not later at the first case
+        with pytest.raises(ValueError, match="n must be"):
+            datasets.part_cases(bad)
 
 
 def test_ground_truth_on_mesh_vertices():
