@@ -14,6 +14,8 @@ import os
 
 import numpy as np
 
+from ._checks import positive_int
+
 __all__ = [
     "CLASSES",
     "ArticulatedShape",
@@ -530,8 +532,6 @@ def part_cases(
     articulated classes posed at random at ``sizes`` pixels (their limbs are what "missing"
     cuts off, so "missing" needs the default bases).  Yields ``PartCase``s; ``n`` is checked
     at the call, not at the first case."""
-    from ._checks import positive_int
-
     return _part_cases(positive_int(n, "n", 0), seed, bases, kinds, sizes)
 
 

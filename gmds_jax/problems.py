@@ -157,26 +157,37 @@ def _balls(to_samples: np.ndarray, area_fractions: np.ndarray, dtype):
     )
 
 
+#: rows (and columns) of the blocks a distance matrix is checked in: temporaries of a block, not V × V
+_CHECK_ROWS = 256
+
+
 def check_distance_matrix(D: np.ndarray, V: int | None, what: str) -> None:
     """``ValueError`` unless ``D`` is a (V, V) matrix (any square one for V None) of finite,
-    non-negative, symmetric distances with a zero diagonal (the solvers count each pair once)."""
+    non-negative, symmetric distances with a zero diagonal (the solvers count each pair once).
+    Checked by blocks of rows, so that a 50,000-vertex matrix needs no second copy."""
     if D.ndim != 2 or D.shape[0] != D.shape[1] or (V is not None and D.shape != (V, V)):
         expected = "a square (n, n) matrix" if V is None else f"({V}, {V}) for {V} vertices"
         raise ValueError(f"{what} has shape {D.shape}, expected {expected}")
-    if not np.all(np.isfinite(D)):
-        hint = "" if V is None else " (NaN or inf: is the mesh connected?)"
-        raise ValueError(f"{what} has non-finite entries{hint}")
-    if D.size and D.min() < 0:
-        raise ValueError(f"{what} has negative entries (min {D.min():.3g}); distances are >= 0")
+    n, b = D.shape[0], _CHECK_ROWS
+    lowest = largest = asymmetry = 0.0
+    for r in range(0, n, b):
+        rows = D[r : r + b]
+        if not np.all(np.isfinite(rows)):
+            hint = "" if V is None else " (NaN or inf: is the mesh connected?)"
+            raise ValueError(f"{what} has non-finite entries{hint}")
+        lowest, largest = min(lowest, float(rows.min())), max(largest, float(rows.max()))
+        for c in range(r, n, b):  # square tiles against their mirror: cache-sized reads
+            tile = np.abs(D[r : r + b, c : c + b] - D[c : c + b, r : r + b].T)
+            asymmetry = max(asymmetry, float(np.max(tile)))
+    if lowest < 0:
+        raise ValueError(f"{what} has negative entries (min {lowest:.3g}); distances are >= 0")
     # Exact geodesics are symmetric to the bit; others (fast marching) to their accuracy.
-    scale = float(np.max(D)) if D.size else 0.0
-    asymmetry = float(np.max(np.abs(D - D.T))) if D.size else 0.0
-    if asymmetry > 1e-5 * scale:
+    if asymmetry > 1e-5 * largest:
         raise ValueError(
             f"{what} is not symmetric (largest |D - D.T| = {asymmetry:.3g}, "
-            f"{asymmetry / scale:.2%} of the largest distance); symmetrise it, e.g. (D + D.T) / 2"
+            f"{asymmetry / largest:.2%} of the largest distance); symmetrise it, e.g. (D + D.T) / 2"
         )
-    if D.size and float(np.max(np.abs(np.diagonal(D)))) > 1e-5 * scale:
+    if D.size and float(np.max(np.abs(np.diagonal(D)))) > 1e-5 * largest:
         raise ValueError(f"{what} has a non-zero diagonal (the distance of a point to itself is 0)")
 
 

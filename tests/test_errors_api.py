@@ -192,6 +192,22 @@ def test_bad_distance_tables_are_refused(table, match):
     assert float(jax.jit(gj.gh_lower_bound)(good, good)) == 0.0  # traced: shapes checked only
 
 
+@pytest.mark.parametrize("at", [(3, 5), (599, 3), (300, 560)])
+def test_matrix_checks_reach_every_block(at):
+    """The distance-matrix check runs by blocks of rows and tiles (bounded temporaries): a
+    fault anywhere, in the first block or far from it, is found."""
+    from gmds_jax.problems import check_distance_matrix
+
+    x = np.random.default_rng(0).random((600, 2))
+    D = np.sqrt(np.sum((x[:, None] - x[None]) ** 2, axis=-1))  # a metric, symmetric
+    check_distance_matrix(D, 600, "D")
+    for edit, match in ((0.5, "not symmetric"), (np.nan, "non-finite"), (-9.0, "negative")):
+        bad = D.copy()
+        bad[at] = edit if np.isnan(edit) or edit < 0 else bad[at] + edit
+        with pytest.raises(ValueError, match=match):
+            check_distance_matrix(bad, 600, "D")
+
+
 def test_smooth_distance_names_what_it_takes(pair):
     with pytest.raises(TypeError, match="smooth_distance takes Sampled shapes"):
         gj.smooth_distance(*pair)
