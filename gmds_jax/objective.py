@@ -20,7 +20,7 @@ from .solvers.embedding import Field, MeshPoints, at_points, with_field
 __all__ = [
     "residuals", "image_distances", "stress_of", "max_distortion", "keep_better", "distortions",
     "mean_distortion", "correspondence_tables", "Parts", "interpolate", "fuzzy_terms",
-    "membership_terms", "out_weights", "objective",
+    "membership_terms", "weighted_terms", "out_weights", "objective",
 ]  # fmt: skip
 
 
@@ -159,14 +159,22 @@ def fuzzy_terms(
 def membership_terms(residuals, A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, parts: Parts):
     """Eq. 43's terms from the plain residuals (r_f, r_g, r_m) of maps f, g: the residuals
     weighted by the memberships, and the out-of-part terms (D m_a (1 − m_b(f)), D m_b (1 − m_a(g)))."""
-    r_f, r_g, r_m = residuals
-    ma, mb = parts.m_a, parts.m_b
-    weighted = (ma[:, None] * ma * r_f, mb[:, None] * mb * r_g, ma[:, None] * mb * r_m)
-    outs = (
-        parts.D * ma * (1 - interpolate(parts.field_b, B, f)),
-        parts.D * mb * (1 - interpolate(parts.field_a, A, g)),
+    return weighted_terms(
+        residuals,
+        parts.m_a,
+        parts.m_b,
+        interpolate(parts.field_b, B, f),
+        interpolate(parts.field_a, A, g),
+        parts.D,
     )
-    return weighted, outs
+
+
+def weighted_terms(residuals, m_a, m_b, m_b_at_f, m_a_at_g, D):
+    """``membership_terms`` from the memberships (n,), (m,) and their interpolated values at
+    the images: m_b at f(s_i) (n,), m_a at g(q_k) (m,)."""
+    r_f, r_g, r_m = residuals
+    weighted = (m_a[:, None] * m_a * r_f, m_b[:, None] * m_b * r_g, m_a[:, None] * m_b * r_m)
+    return weighted, (D * m_a * (1 - m_b_at_f), D * m_b * (1 - m_a_at_g))
 
 
 def out_weights(mu):

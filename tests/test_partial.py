@@ -11,13 +11,16 @@ import pytest
 
 import gmds_jax as gj
 from gmds_jax import datasets
+from gmds_jax.objective import fuzzy_terms, interpolate, membership_terms
 from gmds_jax.problems import rescaled
 from gmds_jax.solvers.embedding import MeshPoints, place_at_vertices
 from gmds_jax.solvers.gh import solve_gh
 from gmds_jax.solvers.partial import (
     ParetoSolution,
     PartialOptions,
+    _at_images,
     _distribution_scores,
+    _membership_step,
     _parts,
     _ranked_parts,
     fuzzy_distortion,
@@ -215,6 +218,84 @@ def test_projection_onto_box_and_partiality():
         assert float(w @ m) >= floor - 1e-6
         if float(w @ jnp.clip(y, 0, 1)) < floor:
             assert float(w @ m) <= floor + 2e-5, (seed, float(w @ m), floor)
+
+
+def _reference_membership_step(A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, w, floor, popts):
+    """Eq. 42's projected descent as first written: the memberships' field interpolated at
+    the images by gathers, t**p as a float power, the exact max evaluated separately."""
+    n, p = m_a.shape[0], jnp.asarray(popts.membership_p, m_a.dtype)
+    mu, nu = A.measure, B.measure
+    family_weights = (jnp.outer(mu, mu), jnp.outer(nu, nu), jnp.outer(mu, nu), mu, nu)
+
+    def terms(x):
+        weighted, outs = membership_terms(
+            residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D)
+        )
+        return tuple(jnp.abs(r) for r in weighted) + outs
+
+    def exact_max(x):
+        return max(jnp.max(t) for t in terms(x))
+
+    def smooth_max(x):
+        ts = terms(x)
+        s = jax.lax.stop_gradient(max(jnp.max(t) for t in ts))
+        return s * sum(jnp.sum(c * (t / s) ** p) for c, t in zip(family_weights, ts)) ** (1 / p)
+
+    decay = 0.01 ** (1.0 / (popts.membership_steps - 1))
+    x = best = jnp.concatenate([m_a, m_b])
+    best_value = exact_max(x)
+    for k in range(popts.membership_steps):
+        grad = jax.grad(smooth_max)(x) / w
+        x = project_partiality(
+            x - popts.membership_step * decay**k / jnp.max(jnp.abs(grad)) * grad, w, floor
+        )
+        value = exact_max(x)
+        best, best_value = (x, value) if value < best_value else (best, best_value)
+    return best[:n], best[n:]
+
+
+def test_membership_step_is_the_projected_descent_of_eq_42():
+    """The membership step (the memberships at the images by dense operators, t**16 by
+    repeated multiplication, each step's exact max from its gradient's evaluation) is the
+    plain projected descent on eq. 42's smooth max, in float64, on random maps, memberships
+    and partiality bounds."""
+    mask = datasets.articulated_shape("quadruped", seed=10).mask
+    popts = PartialOptions(membership_steps=12)
+    with jax.enable_x64(True):
+        A, B = (
+            gj.sampled(gj.load_shape(x, n_vertices=300, dtype="float64"), 16)
+            for x in (mask, datasets.with_bar(mask)[0])
+        )
+        near_a, near_b = A.voronoi_cells(), B.voronoi_cells()
+        D = jnp.maximum(A.diameter, B.diameter)
+        w = partiality_weights(A, B)
+        step = jax.jit(_membership_step, static_argnums=12)
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            f, g = (
+                place_at_vertices(
+                    Y, jnp.asarray(rng.choice(np.flatnonzero(Y.valid), 16), jnp.int32)
+                )
+                for Y in (B, A)
+            )
+            # The images inside their faces, not at vertices: the interpolation is exercised.
+            f, g = (MeshPoints(x.faces, jnp.asarray(rng.dirichlet(np.ones(3), 16))) for x in (f, g))
+            residuals = fuzzy_terms(A, B, f, g, None)[0]
+            m_a, m_b = (jnp.asarray(rng.uniform(0.3, 1.0, 16)) for _ in range(2))
+            lam = float(rng.uniform(0.05, 0.3))
+            args = (A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, w, 1.0 - lam, popts)
+            got = np.concatenate(step(*args))
+            want = np.concatenate(_reference_membership_step(*args))
+            # Not bit for bit: the projection steps up by 1e-5 where rounding leaves the sum a
+            # hair below the floor, a branch that one-ulp differences (decay**k traced here,
+            # a Python number there) flip.
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-4)
+            # The dense operators are the interpolation itself, exactly.
+            for X, pts, near, m in ((B, f, near_b, m_b), (A, g, near_a, m_a)):
+                np.testing.assert_array_equal(
+                    np.sum(np.asarray(_at_images(X, pts, near, 16) @ m), 1),
+                    np.asarray(interpolate(m[near], X, pts)),
+                )
 
 
 def test_bad_input(shapes):

@@ -38,6 +38,7 @@ from ..objective import (
     max_distortion,
     membership_terms,
     residuals,
+    weighted_terms,
 )
 from ..problems import Sampled, pad_sampled, rescaled, stack
 from .embedding import MeshPoints, best_placement_vertices, field, place_at_vertices
@@ -191,6 +192,17 @@ def project_partiality(y, weights, floor):
     return jnp.where(weights @ m >= floor, m, jnp.clip(y + tau + 1e-5, 0.0, 1.0))
 
 
+def _at_images(X: Sampled, pts: MeshPoints, near, n_samples: int):
+    """(k, 3, n_samples) the interpolation of a membership m (n_samples,) of X's samples at
+    the points: ``interpolate(m[near], X, pts) == jnp.sum(op @ m, axis=1)`` exactly (each
+    point's barycentric weights on its face corners' Voronoi samples).  As a dense operator,
+    the membership steps read the interpolated memberships without gathers (or, in their
+    gradients, scatters)."""
+    cells = near[X.faces[pts.faces]]  # (k, 3)
+    one_hot = cells[..., None] == jnp.arange(n_samples, dtype=cells.dtype)
+    return pts.bary[..., None] * one_hot.astype(pts.bary.dtype)
+
+
 def _membership_step(
     A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts: PartialOptions
 ):
@@ -199,8 +211,12 @@ def _membership_step(
     constraint is a uniform shift) on a smooth L_p max of the terms, with normalised,
     geometrically shrinking steps (from ``membership_step`` to 1 % of it); the iterate with
     the lowest exact max is kept."""
-    n = m_a.shape[0]
-    p = jnp.asarray(popts.membership_p, m_a.dtype)
+    n, m = m_a.shape[0], m_b.shape[0]
+    # An integral exponent as a Python int: t**p and its derivative by repeated
+    # multiplication (``lax.integer_pow``), not exp(p log t), which made the steps 2.5×
+    # slower (the frontier's membership steps were about half of its time).
+    p = popts.membership_p
+    p = int(p) if float(p).is_integer() and p <= 64 else jnp.asarray(p, m_a.dtype)
     mu, nu = A.measure, B.measure
     family_weights = (
         jnp.outer(mu, mu),
@@ -209,41 +225,50 @@ def _membership_step(
         mu,
         nu,
     )  # each sums to 1
+    # The memberships' values at the images are linear in them; the maps stay fixed here.
+    b_at_f, a_at_g = _at_images(B, f, near_b, m), _at_images(A, g, near_a, n)
 
     def terms(x):
-        weighted, outs = membership_terms(
-            residuals, A, B, f, g, _parts(x[:n], x[n:], near_a, near_b, D)
+        m_a, m_b = x[:n], x[n:]
+        weighted, outs = weighted_terms(
+            residuals, m_a, m_b, jnp.sum(b_at_f @ m_b, 1), jnp.sum(a_at_g @ m_a, 1), D
         )
         return tuple(jnp.abs(r) for r in weighted) + outs
 
-    def exact_max(x):
-        return jnp.max(jnp.stack([jnp.max(t) for t in terms(x)]))
-
     def smooth_max(x):
+        """The smooth max, and the exact max as the auxiliary output (one evaluation of the
+        terms for both)."""
         ts = terms(x)
+        exact = jnp.max(jnp.stack([jnp.max(t) for t in ts]))
         # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
-        s = jax.lax.stop_gradient(
-            jnp.maximum(jnp.max(jnp.stack([jnp.max(t) for t in ts])), jnp.finfo(x.dtype).tiny)
-        )
-        return s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
+        s = jax.lax.stop_gradient(jnp.maximum(exact, jnp.finfo(x.dtype).tiny))
+        smooth = s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
+        return smooth, exact
 
     decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
 
+    def keep(x, value, best, best_value):
+        better = value < best_value
+        return jnp.where(better, x, best), jnp.where(better, value, best_value)
+
     def step(k, carry):
+        # Each step scores its iterate (the exact max, from the gradient's own evaluation of
+        # the terms) before moving on; the last iterate is scored after the loop.
         x, best, best_value = carry
-        grad = jax.grad(smooth_max)(x) / weights
+        grad, value = jax.grad(smooth_max, has_aux=True)(x)
+        best, best_value = keep(x, value, best, best_value)
+        grad = grad / weights
         size = (
             popts.membership_step
             * decay**k
             / jnp.maximum(jnp.max(jnp.abs(grad)), jnp.finfo(x.dtype).tiny)
         )
-        x = project_partiality(x - size * grad, weights, floor)
-        value = exact_max(x)
-        better = value < best_value
-        return x, jnp.where(better, x, best), jnp.where(better, value, best_value)
+        return project_partiality(x - size * grad, weights, floor), best, best_value
 
     x0 = jnp.concatenate([m_a, m_b])
-    _, x, _ = jax.lax.fori_loop(0, popts.membership_steps, step, (x0, x0, exact_max(x0)))
+    start = (x0, x0, batched_like(jnp.asarray(jnp.inf, x0.dtype), x0))
+    x, best, best_value = jax.lax.fori_loop(0, popts.membership_steps, step, start)
+    x, _ = keep(x, smooth_max(x)[1], best, best_value)
     return x[:n], x[n:]
 
 
