@@ -279,7 +279,7 @@ def _pair_residuals(r_f, r_g, r_m):
     return jnp.block([[jnp.abs(r_f), jnp.abs(r_m)], [jnp.abs(r_m).T, jnp.abs(r_g)]])
 
 
-def _peel(residuals, weights, lam, links=None):
+def _peel(residuals, weights, lam):
     """Crisp parts by greedy peeling with the maps fixed (a discrete start for eq. 42; their
     plain ``residuals`` r_f (n, n), r_g, r_m given): while the partiality budget λ allows, drop
     the sample of the worst remaining pair term that has the larger μ-weighted sum of
@@ -294,16 +294,10 @@ def _peel(residuals, weights, lam, links=None):
         i, j = jnp.unravel_index(jnp.argmax(Ck), Ck.shape)
         badness = Ck @ weights
         k = jnp.where(badness[i] >= badness[j], i, j)
-        out = jnp.zeros_like(keep).at[k].set(1.0)
-        if links is not None:  # with the samples whose images would fall in k's cell, 2 hops
-            row = links[k]
-            out = ((out + row + row @ links) > 0).astype(keep.dtype)
-        out = out * keep
-        cost = weights @ out
-        ok = ~done & (used + cost <= lam) & (Ck[i, j] > 0)
+        ok = ~done & (used + weights[k] <= lam) & (Ck[i, j] > 0)
         return (
-            jnp.where(ok, keep * (1.0 - out), keep),
-            used + jnp.where(ok, cost, 0.0),
+            keep.at[k].set(jnp.where(ok, 0.0, keep[k])),
+            used + jnp.where(ok, weights[k], 0.0),
             done | ~ok,
         )
 
@@ -311,22 +305,6 @@ def _peel(residuals, weights, lam, links=None):
     start = batched_like((keep0, jnp.zeros((), weights.dtype), jnp.zeros((), bool)), C)
     keep, _, _ = jax.lax.fori_loop(0, weights.shape[0], drop, start)
     return keep[:n], keep[n:]
-
-
-def _links(A, B, f, g, near_a, near_b):
-    """(n + m, n + m) 1 where leaving out the row's sample leaves the column's image in an
-    excluded cell: A's sample i → B's samples whose images under g touch i's Voronoi cell,
-    B's sample k → A's samples whose images under f touch k's cell."""
-    n, m = A.n_samples, B.n_samples
-    cells_f = jnp.sum(_at_images(B, f, near_b, m), 1) > 0  # (n, m)
-    cells_g = jnp.sum(_at_images(A, g, near_a, n), 1) > 0  # (m, n)
-    dtype = A.geodesics.dtype
-    return jnp.block(
-        [
-            [jnp.zeros((n, n), dtype), cells_g.T.astype(dtype)],
-            [cells_f.T.astype(dtype), jnp.zeros((m, m), dtype)],
-        ]
-    )
 
 
 def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
@@ -514,7 +492,7 @@ def solve_partial(
                 # and the continuous membership step.
                 m_a, m_b = jax.lax.cond(
                     a % 2 == 0,
-                    lambda: _peel(residuals, weights, lam, _links(A, B, f, g, near_a, near_b)),
+                    lambda: _peel(residuals, weights, lam),
                     lambda: _membership_step(
                         A, B, f, g, residuals, m_a, m_b, near_a, near_b, D, weights, floor, popts
                     ),
