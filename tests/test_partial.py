@@ -260,7 +260,6 @@ def test_membership_step_is_the_projected_descent_of_eq_42():
     plain projected descent on eq. 42's smooth max, in float64, on random maps, memberships
     and partiality bounds."""
     mask = datasets.articulated_shape("quadruped", seed=10).mask
-    popts = PartialOptions(membership_steps=12)
     with jax.enable_x64(True):
         A, B = (
             gj.sampled(gj.load_shape(x, n_vertices=300, dtype="float64"), 16)
@@ -270,7 +269,9 @@ def test_membership_step_is_the_projected_descent_of_eq_42():
         D = jnp.maximum(A.diameter, B.diameter)
         w = partiality_weights(A, B)
         step = jax.jit(_membership_step, static_argnums=12)
-        for seed in range(3):
+        # Large first steps overshoot: for seeds 1 and 2 the best iterate is not the last.
+        for seed, first_step in ((0, 0.2), (1, 1.0), (2, 3.0), (3, 0.2)):
+            popts = PartialOptions(membership_steps=12, membership_step=first_step)
             rng = np.random.default_rng(seed)
             f, g = (
                 place_at_vertices(

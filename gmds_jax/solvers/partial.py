@@ -216,7 +216,7 @@ def _membership_step(
     # multiplication (``lax.integer_pow``), not exp(p log t), which made the steps 2.5×
     # slower (the frontier's membership steps were about half of its time).
     p = popts.membership_p
-    p = int(p) if float(p).is_integer() and p <= 64 else jnp.asarray(p, m_a.dtype)
+    p = int(p) if float(p).is_integer() else jnp.asarray(p, m_a.dtype)
     mu, nu = A.measure, B.measure
     family_weights = (
         jnp.outer(mu, mu),
@@ -239,7 +239,7 @@ def _membership_step(
         """The smooth max, and the exact max as the auxiliary output (one evaluation of the
         terms for both)."""
         ts = terms(x)
-        exact = jnp.max(jnp.stack([jnp.max(t) for t in ts]))
+        exact = max_distortion(*ts[:3], ts[3:])
         # (Σ w t^p)^(1/p) scaled by the current max (a constant) so that t^p cannot underflow.
         s = jax.lax.stop_gradient(jnp.maximum(exact, jnp.finfo(x.dtype).tiny))
         smooth = s * sum(jnp.sum(w * (t / s) ** p) for w, t in zip(family_weights, ts)) ** (1 / p)
@@ -247,16 +247,12 @@ def _membership_step(
 
     decay = 0.01 ** (1.0 / max(popts.membership_steps - 1, 1))
 
-    def keep(x, value, best, best_value):
-        better = value < best_value
-        return jnp.where(better, x, best), jnp.where(better, value, best_value)
-
     def step(k, carry):
         # Each step scores its iterate (the exact max, from the gradient's own evaluation of
         # the terms) before moving on; the last iterate is scored after the loop.
         x, best, best_value = carry
         grad, value = jax.grad(smooth_max, has_aux=True)(x)
-        best, best_value = keep(x, value, best, best_value)
+        best, best_value = keep_better((best, best_value), (x, value))
         grad = grad / weights
         size = (
             popts.membership_step
@@ -268,7 +264,7 @@ def _membership_step(
     x0 = jnp.concatenate([m_a, m_b])
     start = (x0, x0, batched_like(jnp.asarray(jnp.inf, x0.dtype), x0))
     x, best, best_value = jax.lax.fori_loop(0, popts.membership_steps, step, start)
-    x, _ = keep(x, smooth_max(x)[1], best, best_value)
+    x, _ = keep_better((best, best_value), (x, smooth_max(x)[1]))
     return x[:n], x[n:]
 
 
