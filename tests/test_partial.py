@@ -19,7 +19,9 @@ from gmds_jax.solvers.partial import (
     ParetoSolution,
     PartialOptions,
     _at_images,
+    _cell_adjacency,
     _distribution_scores,
+    _grown_order,
     _membership_step,
     _parts,
     _ranked_parts,
@@ -136,6 +138,51 @@ def test_ranked_parts_leave_out_the_worst_scores_within_the_budget():
             assert scores[out].min() >= scores[~out].max() if (~out).any() else True
         order = np.argsort(-scores)  # the next sample in line would not fit
         assert out.sum() == 30 or weights[order][: out.sum() + 1].sum() > lam - 1e-6
+
+
+def test_cell_adjacency_links_neighbouring_samples_only(shapes):
+    """Voronoi cells that share a face: symmetric, each cell touching itself, a connected graph
+    on a connected shape, and only samples within two cell radii (the farthest any vertex is
+    from its sample, plus the longest edge) of each other."""
+    for shape in shapes[:3]:
+        X = gj.sampled(shape, 30)
+        adjacent = np.asarray(_cell_adjacency(X))
+        assert np.array_equal(adjacent, adjacent.T) and np.all(np.diag(adjacent))
+        reached = np.zeros(30, bool)
+        reached[0] = True
+        for _ in range(30):
+            reached = reached | adjacent[reached].any(0)
+        assert reached.all()
+        to_samples = np.asarray(X.to_samples)
+        radius = to_samples.min(1).max()
+        xy, faces = np.asarray(X.vertices), np.asarray(X.faces)
+        edge = max(
+            np.linalg.norm(xy[faces[:, i]] - xy[faces[:, (i + 1) % 3]], axis=1).max()
+            for i in range(3)
+        )
+        D = np.asarray(X.sample_geodesics())
+        assert D[adjacent].max() <= 2 * (radius + edge) + 1e-4
+        assert adjacent.sum() < 0.5 * 30 * 30  # a few neighbours each, not everyone
+
+
+def test_grown_order_takes_one_part_whole_before_its_twin():
+    """Two rays of 5 samples (chains) with interleaved scores: the plain ranking alternates
+    between them; the grown one takes the first ray whole, then jumps to the other.  A
+    neighbour scoring below ``growth`` × the best left anywhere is passed over."""
+    chain = np.eye(10, k=1, dtype=bool) | np.eye(10, k=-1, dtype=bool) | np.eye(10, dtype=bool)
+    chain[4, 5] = chain[5, 4] = False  # rays 0-4 and 5-9
+    scores = np.array([10, 9, 8, 7, 6, 9.5, 8.5, 7.5, 6.5, 5.5])
+    C, w = jnp.asarray(np.diag(scores)), jnp.full(10, 0.1)
+    grown = np.asarray(_grown_order(C, w, jnp.asarray(chain, C.dtype), 0.2))
+    np.testing.assert_array_equal(grown, np.arange(10))
+    never = np.asarray(_grown_order(C, w, jnp.asarray(chain, C.dtype), np.inf))
+    np.testing.assert_array_equal(never, np.argsort(-scores, kind="stable"))
+    scores[1] = 1.0  # ray 0's next sample now explains itself well: jump to ray 1's worst
+    grown = np.asarray(
+        _grown_order(jnp.asarray(np.diag(scores)), w, jnp.asarray(chain, C.dtype), 0.2)
+    )
+    assert list(grown[:2]) == [0, 5]
+    assert sorted(grown) == list(range(10))
 
 
 def test_distribution_scores_single_out_the_extra_part(shapes):
@@ -371,6 +418,27 @@ def test_ranked_start_leaves_out_generated_extra_parts():
         assert on_part.sum() >= 2, k
         assert m_b[on_part].mean() <= 0.3, (k, case.kind, m_b[on_part])
         assert np.r_[m_a, m_b[~on_part]].mean() >= 0.8, k
+
+
+@pytest.mark.slow
+def test_ranked_start_finds_a_missing_ray_of_a_star():
+    """Case 39 of ``part_cases(seed=0)``: a five-ray star against itself with one ray cut off.
+    All five rays are equally good answers (twins).  Left out at λ = share + 0.02: one ray
+    (mean membership ≤ 0.3), with ε there ≤ 0.15 ε(0).  Before the start's second turn (the
+    residual ranking grown as one region, solved fresh), every ray kept ≥ 0.6 and ε stayed at
+    0.43 ε(0)."""
+    case = list(datasets.part_cases(40, seed=0))[39]
+    assert case.kind == "missing" and len(case.twins) == 4
+    a = gj.load_shape(case.base, n_vertices=800)
+    b = gj.load_shape(case.mask, n_vertices=800)
+    s = case.share
+    lambdas = sorted({0.0, s / 2, s, s + 0.02, 0.1, 0.2, 0.3})
+    r = gj.partial_similarity(a, b, lambdas=lambdas)
+    at = lambdas.index(s + 0.02)
+    m_a = np.asarray(r.memberships_a[at])
+    rays = [datasets.in_part(case, np.asarray(r.points_a), ray) for ray in (case.part, *case.twins)]
+    assert min(m_a[ray].mean() for ray in rays) <= 0.3
+    assert float(r.epsilons[at]) <= 0.15 * float(r.epsilons[0])
 
 
 @pytest.mark.slow

@@ -10,8 +10,9 @@ m_S ∈ [0, 1]^N, m_Q ∈ [0, 1]^M are alternated:
     projected descent on a smooth L_p approximation of the max (``_membership_step``; the
     projection's shift is found exactly from the kinks of the piecewise-linear constraint).
 Each λ also starts from ranked parts (``PartialOptions.ranked_start``): the samples worst
-explained by robust maps (one Geman-McClure GMDS per pair), or whose distance distributions
-the other shape matches worst (no maps needed), are left out as far as λ allows.
+explained by robust maps (one Geman-McClure GMDS per pair; ranked alone, or grown as one
+connected region), or whose distance distributions the other shape matches worst (no maps
+needed), are left out as far as λ allows.
 The λ values are scanned in increasing order with warm starts (``lax.scan``, λ traced: one
 compile for the whole frontier).  The previous λ's solution is feasible for the next one and
 competes with it, so the frontier is non-increasing by construction.
@@ -70,9 +71,9 @@ class PartialOptions:
         geometrically to 1 % of it).
       rounding: let the crisp parts (memberships thresholded at ½) compete with the fuzzy ones.
       ranked_start: scale of the robust (Geman-McClure) GMDS whose per-sample residuals rank
-        the samples for one of the two starting parts at every λ (the other ranks them by
+        the samples for the ranked starting parts (``_worst_first``; another ranks them by
         ``_distribution_scores``), as a fraction of the larger diameter (``_ranked_parts``);
-        0 turns both ranked starts off.
+        0 turns the ranked starts off.
     """
 
     alternations: int = 4
@@ -303,26 +304,68 @@ def _peel(residuals, weights, lam):
     return keep[:n], keep[n:]
 
 
-def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
-    """(n + m,) the samples of A then B (indices into their concatenation), worst explained by
-    the maps first: by turns, the sample with the largest μ/ν-weighted sum of |residuals| (its
-    rows of r_f and r_m for A's samples, of r_g and r_m for B's) to the samples not yet taken
-    is taken next.  Under robust maps (which match the shared part and give up on the rest)
-    a part the other shape lacks comes first; re-scoring without it keeps its residuals with
-    the samples it is paired with from ranking those samples too (a trimmed ranking)."""
-    C = _pair_residuals(*residuals(A, B, f, g)[:3])
-    weights = jnp.concatenate([A.measure, B.measure])
+#: a ranking grows its region (``_worst_first``) while a neighbour scores at least this
+#: fraction of the worst sample left anywhere, else it jumps there.
+RANK_GROWTH = 0.2
+
+#: turns of the ranked start at each λ (``solve_partial``).
+START_TURNS = 2
+
+
+def _cell_adjacency(X: Sampled):
+    """(n, n) True where two samples' Voronoi cells share a mesh face (the diagonal too)."""
+    near = X.voronoi_cells()
+    corners = [
+        jax.nn.one_hot(near[X.faces[:, c]], X.n_samples, dtype=X.geodesics.dtype) for c in range(3)
+    ]
+    touches = jnp.minimum(corners[0] + corners[1] + corners[2], 1.0)  # (F, n): face meets cell
+    return touches.T @ touches > 0
+
+
+def _grown_order(C, weights, adjacent, growth):
+    """(n,) a trimmed ranking of n samples by badness, grown as one region: by turns, each
+    sample not yet taken scores its ``weights``-weighted sum of ``C`` (n, n) to the samples
+    not yet taken, and the next sample is the worst whose cell is ``adjacent`` (n, n) to one
+    already taken, unless it scores below ``growth`` × the worst left anywhere, which is taken
+    instead.  So the ranking starts at the worst sample and moves to a new region only when
+    its own runs out of bad samples (``growth`` = ∞: the plain trimmed ranking)."""
 
     def take(k, carry):
         left, order = carry  # left: 1 for the samples not yet taken
         score = jnp.where(left > 0, C @ (weights * left), -jnp.inf)
-        worst = jnp.argmax(score)
+        grows = (adjacent @ (1.0 - left) > 0) & (left > 0)
+        neighbour = jnp.where(grows, score, -jnp.inf)
+        anywhere, near = jnp.argmax(score), jnp.argmax(neighbour)
+        worst = jnp.where(neighbour[near] >= growth * score[anywhere], near, anywhere)
         return left.at[worst].set(0.0), order.at[k].set(worst.astype(order.dtype))
 
     size = weights.shape[0]
     start = batched_like((jnp.ones_like(weights), jnp.zeros(size, jnp.int32)), C)
     _, order = jax.lax.fori_loop(0, size, take, start)
     return order
+
+
+def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, growth=RANK_GROWTH):
+    """(n + m,) the samples of A then B (indices into their concatenation), worst explained by
+    the maps first (``_grown_order``): a sample's badness is its μ/ν-weighted sum of
+    |residuals| (its rows of r_f and r_m for A's samples, of r_g and r_m for B's) to the
+    samples not yet taken.  Under robust maps (which match the shared part and give up on the
+    rest) a part the other shape lacks comes first; re-scoring without it keeps its residuals
+    with the samples it is paired with from ranking those samples too (a trimmed ranking).
+    The ranking grows within a shape from Voronoi cell to neighbouring cell
+    (``RANK_GROWTH``): a part the other shape lacks is connected, and ranked by the scores
+    alone, a shape with twins (a star with a ray cut off, against the whole star, whose rays
+    the robust maps explain about equally badly) spreads the budget over the tips of all of
+    them, so that no single part is left out."""
+    C = _pair_residuals(*residuals(A, B, f, g)[:3])
+    n, m = A.n_samples, B.n_samples
+    adjacent = jnp.block(
+        [
+            [_cell_adjacency(A), jnp.zeros((n, m), bool)],
+            [jnp.zeros((m, n), bool), _cell_adjacency(B)],
+        ]
+    ).astype(C.dtype)
+    return _grown_order(C, jnp.concatenate([A.measure, B.measure]), adjacent, growth)
 
 
 def _distance_quantiles(D, weights, levels: int):
@@ -422,35 +465,43 @@ def solve_partial(
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
         robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
         robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
-        by_residual = _worst_first(A, B, robust.f, robust.g)
+        by_residual = _worst_first(A, B, robust.f, robust.g, jnp.inf)
+        by_region = _worst_first(A, B, robust.f, robust.g)
         by_distribution = jnp.argsort(-_distribution_scores(A, B))
 
     def frontier_point(best, lam):
         floor = 1.0 - lam
         ranked = popts.ranked_start > 0
         if ranked:
-            # Two starting parts, each leaving out the worst-ranked samples that fit in λ: by
-            # residual, with the robust maps refined for it (warm IRLS after relocation); by
-            # distance distribution, with fresh maps.  The first finds missing limbs more
-            # often, the second extra parts.  They are the first turn of the loop below (k = 0),
-            # so that the warm IRLS and the fresh GMDS are the alternations' own: one program
-            # instance of each instead of two (about 40 % less of the frontier to compile).
+            # Starting parts, each leaving out the worst-ranked samples that fit in λ, in two
+            # turns (k = 0, 1) of the loop below.  Turn 0: by residual, with the robust maps
+            # refined for it (warm IRLS after relocation), and by distance distribution, solved
+            # fresh.  Turn 1: by residual grown as one region (``_worst_first``), refined and
+            # fresh: refined from the robust maps alone, a region stays in their local minimum
+            # (a star's cut ray on a ray the robust maps doubled), and the plain ranking spreads
+            # over twins.  As turns of the loop, the warm IRLS and the fresh GMDS are the
+            # alternations' own: one program instance of each (about 40 % less to compile).
             by_residual_keep = _ranked_parts(by_residual, weights, lam)
             by_distribution_keep = _ranked_parts(by_distribution, weights, lam)
+            by_region_keep = _ranked_parts(by_region, weights, lam)
 
         def alternate(k, carry):
             state, best, _ = carry
             f, g, m_a, m_b, _, _ = state
-            start = (k == 0) if ranked else False  # the ranked start's turn
-            a = k - 1 if ranked else k  # the alternation's index
+            start = (k < START_TURNS) if ranked else False  # the ranked start's turns
+            a = k - START_TURNS if ranked else k  # the alternation's index
             # The warm start's maps and parts and the fresh solve's parts: the current ones, or
-            # at the start the robust maps with the two ranked parts.
+            # at the start the robust maps with the turn's ranked parts.
             current = jnp.concatenate([m_a, m_b])
             warm_maps, warm_keep, fresh_keep = (f, g), current, current
             if ranked:
                 pick = lambda x, y: jax.tree.map(lambda u, v: jnp.where(start, u, v), x, y)  # noqa: E731
                 warm_maps, warm_keep, fresh_keep = pick(
-                    ((robust.f, robust.g), by_residual_keep, by_distribution_keep),
+                    (
+                        (robust.f, robust.g),
+                        jnp.where(k == 0, by_residual_keep, by_region_keep),
+                        jnp.where(k == 0, by_distribution_keep, by_region_keep),
+                    ),
                     (warm_maps, warm_keep, fresh_keep),
                 )
             P_warm = parts(warm_keep[:n], warm_keep[n:])
@@ -513,7 +564,7 @@ def solve_partial(
                 new_state = update_memberships(state)
             return new_state, keep_better(best, new_state), best[-1]
 
-        turns = popts.alternations + (1 if ranked else 0)
+        turns = popts.alternations + (START_TURNS if ranked else 0)
         _, best, before_last = jax.lax.fori_loop(0, turns, alternate, (best, best, best[-1]))
         f, g, m_a, m_b, _, eps = best
         # Converged at this λ: the last alternation lowered ε by less than tol (relative).
