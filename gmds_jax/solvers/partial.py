@@ -345,18 +345,18 @@ def _grown_order(C, weights, adjacent, growth):
     return order
 
 
-def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, growth=RANK_GROWTH):
-    """(n + m,) the samples of A then B (indices into their concatenation), worst explained by
-    the maps first (``_grown_order``): a sample's badness is its μ/ν-weighted sum of
-    |residuals| (its rows of r_f and r_m for A's samples, of r_g and r_m for B's) to the
-    samples not yet taken.  Under robust maps (which match the shared part and give up on the
-    rest) a part the other shape lacks comes first; re-scoring without it keeps its residuals
-    with the samples it is paired with from ranking those samples too (a trimmed ranking).
-    The ranking grows within a shape from Voronoi cell to neighbouring cell
-    (``RANK_GROWTH``): a part the other shape lacks is connected, and ranked by the scores
-    alone, a shape with twins (a star with a ray cut off, against the whole star, whose rays
-    the robust maps explain about equally badly) spreads the budget over the tips of all of
-    them, so that no single part is left out."""
+def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints):
+    """Two (n + m,) orders of the samples of A then B (indices into their concatenation),
+    worst explained by the maps first (``_grown_order``): plain, and grown as one region.  A
+    sample's badness is its μ/ν-weighted sum of |residuals| (its rows of r_f and r_m for A's
+    samples, of r_g and r_m for B's) to the samples not yet taken.  Under robust maps (which
+    match the shared part and give up on the rest) a part the other shape lacks comes first;
+    re-scoring without it keeps its residuals with the samples it is paired with from ranking
+    those samples too (a trimmed ranking).  The grown order moves within a shape from Voronoi
+    cell to neighbouring cell (``RANK_GROWTH``): a part the other shape lacks is connected,
+    and ranked by the scores alone, a shape with twins (a star with a ray cut off, against the
+    whole star, whose rays the robust maps explain about equally badly) spreads the budget
+    over the tips of all of them, so that no single part is left out."""
     C = _pair_residuals(*residuals(A, B, f, g)[:3])
     n, m = A.n_samples, B.n_samples
     adjacent = jnp.block(
@@ -365,7 +365,9 @@ def _worst_first(A: Sampled, B: Sampled, f: MeshPoints, g: MeshPoints, growth=RA
             [jnp.zeros((m, n), bool), _cell_adjacency(B)],
         ]
     ).astype(C.dtype)
-    return _grown_order(C, jnp.concatenate([A.measure, B.measure]), adjacent, growth)
+    weights = jnp.concatenate([A.measure, B.measure])
+    plain = _grown_order(C, weights, adjacent, jnp.inf)
+    return plain, _grown_order(C, weights, adjacent, RANK_GROWTH)
 
 
 def _distance_quantiles(D, weights, levels: int):
@@ -465,8 +467,7 @@ def solve_partial(
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
         robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
         robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
-        by_residual = _worst_first(A, B, robust.f, robust.g, jnp.inf)
-        by_region = _worst_first(A, B, robust.f, robust.g)
+        by_residual, by_region = _worst_first(A, B, robust.f, robust.g)
         by_distribution = jnp.argsort(-_distribution_scores(A, B))
 
     def frontier_point(best, lam):
@@ -507,14 +508,13 @@ def solve_partial(
             P_warm = parts(warm_keep[:n], warm_keep[n:])
             P_fresh = parts(fresh_keep[:n], fresh_keep[n:])
             # Maps for the current memberships: warm (relocation and IRLS from the current maps)
-            # and, after a peeling (new parts), fresh.  At λ = 0 nothing can be peeled, so a
-            # later fresh solve would repeat the start's exactly: skipped.  The predicate depends
-            # on k and λ alone (shared by the pairs and roles of a batch): under vmap a batched
-            # predicate turns the conditional into a select, which would run the fresh solve at
-            # every alternation.
-            fresh_f, fresh_g = jax.lax.cond(
-                start | ((a % 2 == 1) & (lam > 0)), lambda: _fresh(P_fresh), lambda: (f, g)
-            )
+            # and, after a peeling (new parts), fresh.  At λ = 0 every ranked part and every
+            # peeling keeps the whole shapes, so a fresh solve after the first turn's would
+            # repeat it exactly: skipped.  The predicate depends on k and λ alone (shared by the
+            # pairs and roles of a batch): under vmap a batched predicate turns the conditional
+            # into a select, which would run the fresh solve at every alternation.
+            fresh_now = (ranked & (k == 0)) | ((start | (a % 2 == 1)) & (lam > 0))
+            fresh_f, fresh_g = jax.lax.cond(fresh_now, lambda: _fresh(P_fresh), lambda: (f, g))
             (warm_f, warm_g, _), _ = irls(
                 A,
                 B,
