@@ -70,6 +70,7 @@ from gmds_jax.distances import (
     _solve_partial_result,
     fingerprint,
     gmds_options,
+    host_threads,
     partial_options,
 )
 from gmds_jax.problems import sampled
@@ -117,6 +118,7 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
     # Solve in the canonical order of ``partial_similarity``; the results are swapped back to (a, b).
     swap = fingerprint(A) > fingerprint(B)
     Ab, Bb = _bucketed(B, A) if swap else _bucketed(A, B)
+    threads = host_threads(args.threads, jax.local_devices())
 
     def back(r):
         return r.swapped() if swap else r
@@ -130,7 +132,7 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
 
     # (a) sweep, one compile
     def sweep():
-        return jax.block_until_ready(_solve_partial_result(Ab, Bb, lam_all, opts, popts))
+        return jax.block_until_ready(_solve_partial_result(Ab, Bb, lam_all, opts, popts, threads))
 
     t0 = time.perf_counter()
     res = back(sweep())
@@ -144,12 +146,12 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
 
     def one_by_one():
         ones[:] = [
-            back(jax.block_until_ready(_solve_partial_result(Ab, Bb, s, opts, popts)))
+            back(jax.block_until_ready(_solve_partial_result(Ab, Bb, s, opts, popts, threads)))
             for s in singles
         ]
 
     t0 = time.perf_counter()
-    jax.block_until_ready(_solve_partial_result(Ab, Bb, singles[0], opts, popts))
+    jax.block_until_ready(_solve_partial_result(Ab, Bb, singles[0], opts, popts, threads))
     first_single = time.perf_counter() - t0
     t_ones = median_time(one_by_one, args.repeats, warmup=False)
     compile_single = first_single - t_ones / len(lams)
@@ -253,6 +255,13 @@ def main():
     ap.add_argument(
         "--pot-repeats", type=int, default=10, help="repeats of the POT timings (median)"
     )
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="host threads for a frontier's two roles (default: partial_similarity's, 2 on a "
+        "CPU with two or more cores; 1: both roles in one program)",
+    )
     ap.add_argument("--n-samples", type=int, default=50)
     ap.add_argument("--n-vertices", type=int, default=450, help="mesh size of the quadruped pair")
     ap.add_argument(
@@ -310,7 +319,8 @@ def main():
     L = len(lams)
 
     print(
-        f"\n### Time (s; gmds_jax warm = median of {args.repeats}, POT = median of {args.pot_repeats}; "
+        f"\n### Time (s; gmds_jax warm = median of {args.repeats}, its frontier's two roles on "
+        f"{host_threads(args.threads, jax.local_devices())} host thread(s); POT = median of {args.pot_repeats}; "
         f"load average now {os.getloadavg()[0]:.2f})\n"
     )
     print(

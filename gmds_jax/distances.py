@@ -9,8 +9,11 @@ invariant (``pairwise_distances`` normalises to unit area by default).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import equinox as eqx
 import jax
@@ -29,7 +32,15 @@ from .solvers.bounds import gh_lower_bound as _gh_lower_bound
 from .solvers.embedding import MeshPoints, points_xy
 from .solvers.gh import GHSolution, GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff, smacof
-from .solvers.partial import PartialOptions, salukwadze_scores, solve_partial_both
+from .solvers.partial import (
+    ParetoSolution,
+    PartialOptions,
+    best_of_roles,
+    padded_roles,
+    salukwadze_scores,
+    solve_partial_both,
+)
+from .solvers.partial import solve_partial as partial_frontier
 
 __all__ = [
     "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
@@ -246,6 +257,18 @@ def _evaluated(A, B, f, g, options, converged, iterations, stats) -> GHResult:
         lower_bound=_gh_lower_bound(*correspondence_tables(A, B, f, g)),
         converged=converged, iterations=iterations, stats=stats, **_pair_maps(A, B, f, g),
     )  # fmt: skip
+
+
+def host_threads(threads: int | None, devices) -> int:
+    """Work items run at once from host threads.  Default: 2 on a single CPU device with at
+    least two cores (XLA runs each of the solvers' programs on one core), else 1."""
+    if threads is None:
+        return (
+            2
+            if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2
+            else 1
+        )
+    return positive_int(threads, "threads")
 
 
 def _fields(result: eqx.Module) -> dict:
@@ -486,10 +509,14 @@ def solve_partial(
     ``lambdas`` must be sorted, in [0, 1] (``partial_similarity`` checks and sorts them);
     both role assignments are solved and the better kept at each λ.  Returns a
     ``ParetoResult`` at the frontier point of the Salukwadze distance (eq. 14)."""
-    dtype = A.geodesics.dtype
-    lambdas = jnp.asarray(lambdas, dtype)
+    lambdas = jnp.asarray(lambdas, A.geodesics.dtype)
     sol = solve_partial_both(A, B, lambdas, options, partial_options)
-    score = salukwadze_scores(sol, A, B, partial_options)
+    return _pareto_result(A, B, lambdas, sol, partial_options)
+
+
+def _pareto_result(A: Sampled, B: Sampled, lambdas, sol: ParetoSolution, popts) -> ParetoResult:
+    """``ParetoResult`` of the frontier ``sol`` of A and B, at its Salukwadze point."""
+    score = salukwadze_scores(sol, A, B, popts)
     k = jnp.argmin(score)
     f, g = jax.tree.map(lambda x: x[k], (sol.f, sol.g))
     return ParetoResult(
@@ -499,24 +526,80 @@ def solve_partial(
     )  # fmt: skip
 
 
+def _result_fields(result: ParetoResult) -> dict:
+    return {k: v for k, v in _fields(result).items() if k != "delta"}
+
+
 @jit(static_argnames=("opts", "popts"), exported=True)
 def _solve_partial_fields(
     A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions
 ) -> dict:
-    result = solve_partial(A, B, lambdas, opts, popts)
-    return {k: v for k, v in _fields(result).items() if k != "delta"}
+    return _result_fields(solve_partial(A, B, lambdas, opts, popts))
+
+
+# The two roles of ``solve_partial_both`` as programs of their own, run at once on two threads:
+# on a CPU each program runs on one core, and the roles are independent until combined.  The
+# frontier travels as a tuple of arrays (exported programs return built-in containers).
+@jit(static_argnames=("opts", "popts"), exported=True)
+def _role_frontier(X: Sampled, Y: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions):
+    sol = partial_frontier(X, Y, lambdas, opts, popts)
+    f, g = sol.f, sol.g
+    return (sol.epsilons, sol.partialities, sol.m_a, sol.m_b, f.faces, f.bary, g.faces, g.bary,
+            sol.converged)  # fmt: skip
+
+
+def _as_solution(arrays) -> ParetoSolution:
+    eps, partiality, m_a, m_b, f_faces, f_bary, g_faces, g_bary, converged = arrays
+    return ParetoSolution(
+        eps,
+        partiality,
+        m_a,
+        m_b,
+        MeshPoints(f_faces, f_bary),
+        MeshPoints(g_faces, g_bary),
+        converged,
+    )
+
+
+@jit(static_argnames=("popts",), exported=True)
+def _roles_fields(A: Sampled, B: Sampled, lambdas, ab, ba, popts: PartialOptions) -> dict:
+    sol = best_of_roles(_as_solution(ab), _as_solution(ba))
+    return _result_fields(_pareto_result(A, B, lambdas, sol, popts))
 
 
 def _solve_partial_result(
-    A: Sampled, B: Sampled, lambdas, opts: GMDSOptions, popts: PartialOptions
+    A: Sampled,
+    B: Sampled,
+    lambdas,
+    opts: GMDSOptions,
+    popts: PartialOptions,
+    threads: int = 1,
 ) -> ParetoResult:
-    """``ParetoResult`` of the pair (from the fields the jitted, exportable solve returns)."""
-    return ParetoResult(**_solve_partial_fields(A, B, lambdas, opts, popts))
+    """``ParetoResult`` of the pair (from the fields the jitted, exportable solve returns); with
+    ``threads`` ≥ 2 the two roles run at once as two programs, with the same result (the roles
+    of ``solve_partial_both`` are unbatched)."""
+    if threads < 2:
+        return ParetoResult(**_solve_partial_fields(A, B, lambdas, opts, popts))
+    Ap, Bp = padded_roles(A, B)
+    role = functools.partial(_role_frontier, lambdas=lambdas, opts=opts, popts=popts)
+    # Compiled (or loaded) once before both threads call it: two first calls at once would
+    # compile it twice, competing for the cores.
+    warming = _role_frontier.warm(Ap, Bp, lambdas, opts=opts, popts=popts)
+    if warming is None:  # no programs on disk (the compilation cache is off): one after the other
+        ab, ba = role(Ap, Bp), role(Bp, Ap)
+    else:
+        wait([warming])
+        with ThreadPoolExecutor(1) as pool:
+            ba = pool.submit(lambda: jax.block_until_ready(role(Bp, Ap)))
+            ab = role(Ap, Bp)
+            ba = ba.result()
+    return ParetoResult(**_roles_fields(A, B, lambdas, ab, ba, popts))
 
 
 def partial_similarity(
     a, b, *, lambdas=DEFAULT_LAMBDAS, n_samples: int = 50, delta: float = 0.5, loss: str = "linf",
-    alternations: int = 4, crispness: float = 1.0, ranked_start: float = 0.05, **options,
+    alternations: int = 4, crispness: float = 1.0, ranked_start: float = 0.05,
+    threads: int | None = None, **options,
 ) -> ParetoResult:  # fmt: skip
     """Fuzzy partial similarity (§4.3, §6.7, Algorithm 3): the Pareto frontier ε(λ) of the
     fuzzy Gromov-Hausdorff distortion against partiality, and the Salukwadze distance (eq. 14,
@@ -531,6 +614,9 @@ def partial_similarity(
         per λ; D as a multiple of the larger diameter, ≥ 1, larger gives crisper parts; the
         robust scale, a fraction of the larger diameter, of the maps whose residuals rank the
         samples for one of the two starting parts at every λ, 0 = both off).
+      threads: the two role assignments of the pair (``solve_partial_both``) run at once on
+        this many host threads (default: 2 on a single CPU device with at least two cores,
+        else 1); the result is the same either way.
       loss, **options: the GMDS options of ``gromov_hausdorff`` for the map steps.
 
     Returns a ``ParetoResult``; the memberships and maps are reported at the frontier point
@@ -545,10 +631,11 @@ def partial_similarity(
         alternations=alternations, crispness=crispness, ranked_start=ranked_start
     )
     opts = gmds_options(loss, **options)
+    threads = host_threads(threads, jax.local_devices())
     check_dtypes(a, b)
     A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
     result = _in_canonical_order(
-        A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts)
+        A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts, threads)
     )
     return dataclasses.replace(result, delta=float(delta))

@@ -33,6 +33,7 @@ from .distances import (
     check_dtypes,
     check_lambdas,
     gmds_options,
+    host_threads,
     partial_options,
     prepared_shape,
 )
@@ -130,7 +131,11 @@ def _chunk_values(
             salukwadze_scores(solve_partial_both(A, B, lambdas, opts, popts), A, B, popts)
         )[None]
 
-    return jax.vmap(one)(ia, ib)
+    if popts is None:
+        return jax.vmap(one)(ia, ib)
+    # Frontiers one pair after the other, unbatched: a frontier amplifies rounding, and
+    # unbatched it is the value of ``partial_similarity`` however the pairs are chunked.
+    return jax.lax.map(lambda ij: one(*ij), (ia, ib))
 
 
 _gh_chunk = jit(_chunk_values, static_argnames=("opts", "popts", "values"), exported=True)
@@ -401,17 +406,6 @@ def _local_devices(devices) -> tuple:
     return tuple(devices)
 
 
-def _threads(threads: int | None, devices: tuple) -> int:
-    """Default: 2 on a single CPU device with at least two cores, else 1."""
-    if threads is None:
-        return (
-            2
-            if len(devices) == 1 and jax.default_backend() == "cpu" and (os.cpu_count() or 1) >= 2
-            else 1
-        )
-    return positive_int(threads, "threads")
-
-
 def pairwise_distances(
     shapes,
     *,
@@ -494,7 +488,7 @@ def pairwise_distances(
     if block_size is not None:
         block_size = positive_int(block_size, "block_size", 2)
     devices = _local_devices(devices)
-    threads = _threads(threads, devices)
+    threads = host_threads(threads, devices)
     solver = _solver_settings(kind, loss, distance, lower_bounds, options)
     n_prepared = prepared_samples(kind, n_samples)
     if hasattr(shapes, "__len__") and len(shapes) < 2:  # before any work (iterators: after reading)
@@ -963,7 +957,7 @@ def estimate(
     local = _local_devices(devices)
     width = len(local)
     plan = matrix_plan(infos, n_prepared, block_size, batch_size, width)
-    workers = _threads(threads, local)
+    workers = host_threads(threads, local)
     m = min(len(shapes), int(np.ceil(np.sqrt(4 * batch_size * workers * width))) + 1)
     chosen = np.unique(np.linspace(0, len(shapes) - 1, m).round().astype(int))
     sample = [shapes[int(k)] for k in chosen]

@@ -458,6 +458,24 @@ def test_partial_matrix_equals_single_calls_however_batched(small_shapes):
             assert float(one.salukwadze) == by_one[i, j] == by_one[j, i], (i, j)
 
 
+@pytest.mark.slow
+def test_two_role_threads_give_the_one_program_frontier(small_shapes):
+    """``partial_similarity`` on two host threads (one program per role assignment, at once)
+    gives the frontier, memberships and maps of the one program that runs both roles, bit for
+    bit: the roles are unbatched in both."""
+    a, b = small_shapes[0], small_shapes[2]
+    settings = dict(n_samples=20, lambdas=(0.0, 0.1, 0.3), alternations=2)
+    one = gj.partial_similarity(a, b, threads=1, **settings)
+    two = gj.partial_similarity(a, b, threads=2, **settings)
+    for name in ("epsilons", "partialities", "memberships_a", "memberships_b", "f_points"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(one, name)), np.asarray(getattr(two, name))
+        )
+    assert float(one.salukwadze) == float(two.salukwadze)
+    with pytest.raises(ValueError, match="threads"):
+        gj.partial_similarity(a, b, threads=0, **settings)
+
+
 def _subjaxprs(eqn):
     """The jaxprs in an equation's parameters (loop bodies, branches, ...)."""
     for value in eqn.params.values():

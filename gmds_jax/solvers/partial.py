@@ -50,6 +50,8 @@ __all__ = [
     "ParetoSolution",
     "solve_partial",
     "solve_partial_both",
+    "padded_roles",
+    "best_of_roles",
     "salukwadze_scores",
     "partiality_weights",
     "fuzzy_distortion",
@@ -585,27 +587,20 @@ def solve_partial(
     return ParetoSolution(eps, jnp.maximum(partiality, 0.0), m_a, m_b, f, g, converged)
 
 
-def solve_partial_both(
-    A: Sampled,
-    B: Sampled,
-    lambdas,
-    opts: GMDSOptions = GMDSOptions(),
-    popts: PartialOptions = PartialOptions(),
-) -> ParetoSolution:
-    """``solve_partial`` with both role assignments, (A, B) and (B, A), vmapped (the shapes are
-    padded to common sizes), and at each λ the better of the two: the alternation is not
-    symmetric in its roles, and its local minima differ by up to ~25 % in ε between them.
-    The frontier stays non-increasing (a pointwise minimum of two non-increasing ones)."""
+def padded_roles(A: Sampled, B: Sampled) -> tuple[Sampled, Sampled]:
+    """A and B padded to common sizes: the two role assignments of a pair then share one
+    compiled program."""
     size = [
         max(A.vertices.shape[0], B.vertices.shape[0]),
         max(A.faces.shape[0], B.faces.shape[0]),
         max(A.fan.shape[1], B.fan.shape[1]),
     ]
-    Ap, Bp = pad_sampled(A, *size), pad_sampled(B, *size)
-    both = jax.vmap(lambda X, Y: solve_partial(X, Y, lambdas, opts, popts))(
-        stack([Ap, Bp]), stack([Bp, Ap])
-    )
-    ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
+    return pad_sampled(A, *size), pad_sampled(B, *size)
+
+
+def best_of_roles(ab: ParetoSolution, ba: ParetoSolution) -> ParetoSolution:
+    """The frontiers of the roles (A, B) and (B, A) combined, seen from (A, B): at each λ the
+    better one.  Non-increasing, as a pointwise minimum of two non-increasing frontiers."""
     ba = ParetoSolution(
         ba.epsilons, ba.partialities, ba.m_b, ba.m_a, ba.g, ba.f, ba.converged
     )  # seen from (A, B)
@@ -613,3 +608,28 @@ def solve_partial_both(
     return jax.tree.map(
         lambda x, y: jnp.where(take.reshape((-1,) + (1,) * (x.ndim - 1)), y, x), ab, ba
     )
+
+
+def solve_partial_both(
+    A: Sampled,
+    B: Sampled,
+    lambdas,
+    opts: GMDSOptions = GMDSOptions(),
+    popts: PartialOptions = PartialOptions(),
+) -> ParetoSolution:
+    """``solve_partial`` with both role assignments, (A, B) and (B, A), and at each λ the better
+    of the two (``best_of_roles``): the alternation is not symmetric in its roles, and its
+    local minima differ by up to ~25 % in ε between them.
+
+    The roles run one after the other (``lax.map``), each as ``solve_partial`` alone would:
+    batched arithmetic rounds differently, and the frontier's alternations amplify rounding
+    (ε at a λ moves by up to ~60 % between a batched and an unbatched solve of one role), so
+    a frontier is the same value whether its roles run in one program, in two programs at
+    once on two threads (``partial_similarity``) or inside a matrix's chunks."""
+    Ap, Bp = padded_roles(A, B)
+    both = jax.lax.map(
+        lambda roles: solve_partial(*roles, lambdas, opts, popts),
+        (stack([Ap, Bp]), stack([Bp, Ap])),
+    )
+    ab, ba = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
+    return best_of_roles(ab, ba)
