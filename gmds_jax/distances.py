@@ -614,9 +614,10 @@ def partial_similarity(
         per λ; D as a multiple of the larger diameter, ≥ 1, larger gives crisper parts; the
         robust scale, a fraction of the larger diameter, of the maps whose residuals rank the
         samples for one of the two starting parts at every λ, 0 = both off).
-      threads: the two role assignments of the pair (``solve_partial_both``) run at once on
-        this many host threads (default: 2 on a single CPU device with at least two cores,
-        else 1); the result is the same either way.
+      threads: with 2 (or more), the pair's two role assignments (``solve_partial_both``) run
+        at once, one program each, on two host threads; with 1, one after the other in one
+        program (default: 2 on a single CPU device with at least two cores, else 1).  The
+        result is the same either way.
       loss, **options: the GMDS options of ``gromov_hausdorff`` for the map steps.
 
     Returns a ``ParetoResult``; the memberships and maps are reported at the frontier point
@@ -631,7 +632,7 @@ def partial_similarity(
         alternations=alternations, crispness=crispness, ranked_start=ranked_start
     )
     opts = gmds_options(loss, **options)
-    threads = host_threads(threads, jax.local_devices())
+    threads = min(host_threads(threads, jax.local_devices()), 2)  # two roles
     check_dtypes(a, b)
     A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
