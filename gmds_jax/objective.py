@@ -177,17 +177,18 @@ def weighted_terms(residuals, m_a, m_b, m_b_at_f, m_a_at_g, D):
     return weighted, (D * m_a * (1 - m_b_at_f), D * m_b * (1 - m_a_at_g))
 
 
-def out_weights(mu):
-    """Measure weights of the out-of-part terms: each counts like one pair term."""
-    return mu / mu.shape[0]
+def out_weights(mu, count=None):
+    """Measure weights of the out-of-part terms: each counts like one pair term.  ``count``:
+    the number of samples in play (default all of ``mu``; fewer when ``mu`` is padded)."""
+    return mu / (mu.shape[0] if count is None else jnp.asarray(count, mu.dtype))
 
 
-def objective(r_f, r_g, r_m, mu, nu, loss: Loss, outs=()):
+def objective(r_f, r_g, r_m, mu, nu, loss: Loss, outs=(), count=None):
     """What the solver minimises: the max distortion for L∞, the stress otherwise (with the
-    out-of-part terms ``outs`` of the partial problem, if any)."""
+    out-of-part terms ``outs`` of the partial problem, if any; ``count`` as ``out_weights``)."""
     if isinstance(loss, LInf):
         return max_distortion(r_f, r_g, r_m, outs)
     stress = stress_of(r_f, r_g, r_m, mu, nu, loss)
     for o, w in zip(outs, (mu, nu)):
-        stress = stress + jnp.sum(out_weights(w) * loss.rho(o))
+        stress = stress + jnp.sum(out_weights(w, count) * loss.rho(o))
     return stress

@@ -238,7 +238,9 @@ def test_initialisation_options_are_validated():
 def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_levels(pair):
     """With one initial map, refining levels 6 and 12 vmapped or the 12 alone afterwards is the
     same computation (in float64: the two programs round differently, and in float32 a
-    near-tie in a discrete step can send them to different local minima on some CPUs)."""
+    near-tie in a discrete step can send them to different local minima on some CPUs).  With
+    both vmapped, the two levels run as one loop on samples padded to 12 (``level_groups``),
+    so this is also padded levels = unpadded ones."""
     arts, _, _ = pair
     base = dict(rounds=2, coarse_rounds=2, reflections=False)
     solve = jax.jit(gh.solve_gh, static_argnames="opts")
@@ -255,8 +257,37 @@ def test_hypothesis_levels_only_move_the_split_between_parallel_and_serial_level
 
 def test_levels():
     assert gh.levels_for(50, 6) == (6, 12, 24, 50)
-    assert gh.levels_for(20, 6) == (6, 12, 20)
-    assert gh.levels_for(6, 6) == (6,)
+    assert gh.levels_for(50, 6, 4) == (6, 12, 50)
+    assert gh.levels_for(100, 6, 4) == (6, 12, 48, 100)
+    assert gh.levels_for(20, 6, 4) == gh.levels_for(20, 6) == (6, 12, 20)
+    assert gh.levels_for(12, 6, 4) == (6, 12)
+    assert gh.levels_for(6, 6, 4) == (6,)
+    opts = gj.GMDSOptions()
+    parts = objective.Parts(*(jnp.ones(3),) * 4, jnp.float32(1))
+    assert gh.skips_levels(opts) and not gh.skips_levels(opts, parts)
+    assert not gh.skips_levels(gj.GMDSOptions(loss="lp", p=1.0))
+    assert gh.level_groups((6, 12, 50), 2, opts) == ((6, 12), (50,))
+    assert gh.level_groups((6, 12, 48, 100), 1, opts) == ((6,), (12,), (48,), (100,))
+    assert gh.level_groups((6, 12, 24), 2, opts, merge=False) == ((6,), (12,), (24,))
+    # the last level's rounds differ from the coarse ones: it runs alone
+    assert gh.level_groups((6, 12), 2, gj.GMDSOptions(rounds=3)) == ((6,), (12,))
+
+
+def test_padded_extension_places_what_the_extension_places(pair):
+    """``_extend_padded`` (points padded to all samples, traced counts) places samples
+    [n_old, n_new) where ``_extend`` does, and leaves every other point where it was."""
+    _, _, (A, B) = pair
+    n_old, n_new, n = 6, 12, A.n_samples
+    a, b = gh._prefix(A, n), gh._prefix(B, n)
+    coarse = place_at_vertices(B, B.samples[:n_old])
+    grown = gh._extend(coarse, gh._prefix(A, n_new), gh._prefix(B, n_new), n_new)
+    padded = gh._padded_points(coarse, n)
+    out = gh._extend_padded(padded, a, b, jnp.int32(n_old), jnp.int32(n_new))
+    np.testing.assert_array_equal(out.faces[:n_new], grown.faces)
+    np.testing.assert_array_equal(out.bary[:n_new], grown.bary)
+    np.testing.assert_array_equal(out.faces[n_new:], padded.faces[n_new:])
+    same = gh._extend_padded(padded, a, b, jnp.int32(n_old), jnp.int32(n_old))
+    np.testing.assert_array_equal(same.faces, padded.faces)
 
 
 @pytest.mark.slow
@@ -307,7 +338,7 @@ def _equations(jaxpr):
                     yield from _equations(inner)
 
 
-def test_a_vmapped_solve_traces_one_sweep_per_level_and_no_conditional(pair, monkeypatch):
+def test_a_vmapped_solve_traces_one_sweep_per_level_group_and_no_conditional(pair, monkeypatch):
     """The f and g sweeps of a level have the same shapes and share one trace (an inner jit),
     and a sweep holds no conditional (vmap's rule for one traces each branch twice): the two
     costs that made tracing a GH chunk take about twice as long."""
@@ -326,7 +357,8 @@ def test_a_vmapped_solve_traces_one_sweep_per_level_and_no_conditional(pair, mon
     opts = gj.GMDSOptions(rounds=1, coarse_rounds=1)
     solve = jax.vmap(lambda a, b: gh.solve_gh(a, b, opts).distance)
     jaxpr = jax.make_jaxpr(solve)(gj.stack([Ap, Bp]), gj.stack([Bp, Ap])).jaxpr
-    assert len(traced) == len(gh.levels_for(A.n_samples, opts.init_points)) == 3
+    sizes = gh.levels_for(A.n_samples, opts.init_points)
+    assert len(traced) == len(gh.level_groups(sizes, 2, opts)) == 2  # levels 6 and 12 in one loop
     conditionals = [
         e
         for e in _equations(jaxpr)  # JAX's own platform-dependent lowerings aside

@@ -596,6 +596,16 @@ def _irls_loops(jaxpr) -> int:
     return count
 
 
+def test_a_gh_solve_at_50_samples_holds_two_irls_loops(shapes):
+    """Levels 6, 12, 50: the two coarse levels run as one loop (``gh.level_groups``), so the
+    program XLA compiles holds two IRLS instances, not one per level (each is about a quarter
+    of a four-level solve's compile time)."""
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 50), gj.sampled(b, 50)
+    jaxpr = jax.make_jaxpr(lambda X, Y: solve_gh(X, Y).distance)(A, B).jaxpr
+    assert _irls_loops(jaxpr) == 2
+
+
 def test_frontier_program_holds_each_solver_once(shapes):
     """The frontier's program (what compiles) holds the robust GMDS, one fresh GMDS and one warm
     IRLS: the ranked start is the alternation loop's first turn, not copies of its solves (it

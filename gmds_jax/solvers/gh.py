@@ -3,8 +3,9 @@
 Two embeddings f: S_N → T(Q) and g: Q_M → T(S), coupled by the mixed term
 |d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating sweeps (``embedding.sweep``:
 all points' block steps at once under an exact line search, then face hops) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
-schedule, over a farthest-point multiresolution hierarchy (§6.4) started from the
-discrete initialisation (§6.5, exhaustive and greedy).  Everything is one pure function of two
+schedule, over a farthest-point multiresolution hierarchy (§6.4; for N = 50 and L∞ 6, 12, 50
+samples, the two coarsest as one loop on padded samples; 6, 12, 24, 50 otherwise) started
+from the discrete initialisation (§6.5, exhaustive and greedy).  Everything is one pure function of two
 ``Sampled`` shapes: jit-compiled, vmappable over pairs, with static options.
 """
 
@@ -42,7 +43,10 @@ from .embedding import (
 )
 from .init import best_discrete_maps, descriptors, init_method
 
-__all__ = ["GMDSOptions", "GHSolution", "solve_gh", "irls", "converged_history", "levels_for"]
+__all__ = [
+    "GMDSOptions", "GHSolution", "solve_gh", "irls", "converged_history", "levels_for",
+    "skips_levels", "level_groups",
+]  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +74,8 @@ class GMDSOptions:
       hypotheses: initial maps refined together (4, default: per orientation the best and a
         second, different map; 2: the best per orientation); the best goes on.
       hypothesis_levels: how many levels all hypotheses go through before the best one goes on
-        alone (default 2: with levels 6, 12, 24, 50 the best after 12 goes on; None: all but the
-        last).
+        alone (default 2: the best after level 12 goes on, of 6, 12, 50 or 6, 12, 24, 50:
+        ``levels_for``; None: all but the last).
       tol: convergence tolerance: a solve is ``converged`` when its last IRLS round at full
         resolution lowered the objective by less than ``tol`` (relative).
       early_stop: stop each level's IRLS rounds at the first that improves by less than
@@ -181,14 +185,34 @@ class GHSolution(eqx.Module):
         return 0.5 * jnp.maximum(jnp.maximum(self.dis_f, self.dis_g), self.dis_fg)
 
 
-def levels_for(n: int, n0: int) -> tuple[int, ...]:
-    """Multiresolution sizes n0, 2 n0, 4 n0, ... ≤ 3n/4, then n (§6.4)."""
+def levels_for(n: int, n0: int, step: int = 2) -> tuple[int, ...]:
+    """Multiresolution sizes (§6.4): n0 and 2 n0 (the levels every initial hypothesis goes
+    through), then ×``step`` while ≤ 3n/4, then n: for n = 50, 6, 12, 24, 50 (step 2) or
+    6, 12, 50 (step 4: ``solve_gh``'s plan for the plain L∞ problem, ``skips_levels``)."""
     sizes = [min(n0, n)]
-    while sizes[-1] * 2 <= 0.75 * n:  # no thin last level (e.g. 48 → 50)
-        sizes.append(sizes[-1] * 2)
+    if 2 * sizes[0] <= 0.75 * n:
+        sizes.append(2 * sizes[0])
+        while sizes[-1] * step <= 0.75 * n:  # no thin last level (e.g. 48 → 50)
+            sizes.append(sizes[-1] * step)
     if sizes[-1] != n:
         sizes.append(n)
     return tuple(sizes)
+
+
+def skips_levels(opts: GMDSOptions, parts: Parts | None = None) -> bool:
+    """Whether ``solve_gh`` quadruples the sizes after 2 n0 (6, 12, 50) and runs the two
+    coarsest levels as one loop: for the plain L∞ problem (no ``parts``).
+
+    Its IRLS schedule starts again at p = 2 (least squares) on every level, so an
+    intermediate level mostly gives the next a start, which that level's first rounds also
+    give.  Measured against 6, 12, 24, 50 (one loop per level, N = 50): about 40 % less
+    compile time and the same solve time (the one loop costs the 6-sample level the time of
+    a 12-sample one), for L∞ distances 0.8-1.7 % higher (geometric mean over 4,851 Kimia-99
+    pairs and 2 × 190 built-in pairs) and the same retrieval.  The stress losses (L_p, L2,
+    robust) minimise one objective through all levels, and without 24 the L_p (p = 1)
+    distances were 7 % higher; the partial problem's frontiers were 5 % higher on 24
+    held-out cases: both keep every level, each its own loop."""
+    return isinstance(opts.loss, LInf) and parts is None
 
 
 def _prefix(X: Sampled, n: int) -> Sampled:
@@ -226,11 +250,26 @@ _best_maps = jax.jit(
 
 
 @functools.partial(jax.jit, static_argnums=5)
-def _scored(A: Sampled, B: Sampled, f, g, parts: Parts | None, loss: Loss):
-    """The terms of the maps (``fuzzy_terms``) and the objective the solver minimises."""
+def _scored(A: Sampled, B: Sampled, f, g, parts: Parts | None, loss: Loss, active=None):
+    """The terms of the maps (``fuzzy_terms``) and the objective the solver minimises; with
+    ``active`` (see ``irls``) the terms of samples out of play are zero."""
     terms = fuzzy_terms(A, B, f, g, parts)
+    if active is not None:
+        in_a, in_b = _in_play(A, active), _in_play(B, active)
+        (r_f, r_g, r_m), outs, d_a_g = terms
+        pairs = lambda x, y: x[:, None] & y  # noqa: E731
+        residuals = tuple(
+            jnp.where(pairs(x, y), r, 0.0)
+            for r, (x, y) in zip((r_f, r_g, r_m), ((in_a, in_a), (in_b, in_b), (in_a, in_b)))
+        )
+        terms = residuals, tuple(jnp.where(x, o, 0.0) for o, x in zip(outs, (in_a, in_b))), d_a_g
     (r_f, r_g, r_m), outs, _ = terms
-    return terms, objective(r_f, r_g, r_m, A.measure, B.measure, loss, outs)
+    return terms, objective(r_f, r_g, r_m, A.measure, B.measure, loss, outs, active)
+
+
+def _in_play(X: Sampled, active):
+    """(N,) bool: the first ``active`` samples of X."""
+    return jnp.arange(X.n_samples, dtype=jnp.int32) < active
 
 
 def irls(
@@ -241,8 +280,9 @@ def irls(
     opts: GMDSOptions,
     rounds: int,
     parts: Parts | None = None,
+    active=None,
 ):
-    """IRLS rounds (eq. 37) of alternating f and g sweeps on the active samples of A and B.
+    """IRLS rounds (eq. 37) of alternating f and g sweeps on the samples of A and B.
 
     Returns the best (f, g, score) seen (IRLS for L∞ need not lower the max every round) and
     the round history (rounds + 1,): the best score after 0, 1, ... rounds (NaN for rounds not
@@ -250,7 +290,17 @@ def irls(
     ``opts.tol``, relative).
 
     With ``parts`` the terms are those of eq. 43: residuals weighted by the memberships, and
-    the out-of-part terms as an interpolated vertex field (target 1) in the sweeps."""
+    the out-of-part terms as an interpolated vertex field (target 1) in the sweeps.
+
+    ``active`` (() int, traced; default all): only the first ``active`` samples of A and of B
+    are in play.  The others are padding: zero measure (so zero weights: their points never
+    move, nothing pulls on them) and zero terms, so the rounds are those of the prefixes, and
+    levels of several sizes can run in one compiled loop (``solve_gh``)."""
+    if active is not None:
+        A, B = (
+            eqx.tree_at(lambda x: x.measure, X, jnp.where(_in_play(X, active), X.measure, 0.0))
+            for X in (A, B)
+        )
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
     mu, nu = A.measure, B.measure
     schedule = jnp.asarray(linf_schedule(rounds), DA.dtype)
@@ -289,11 +339,11 @@ def irls(
             )
             f_extra = (
                 jnp.ones_like(mu)[:, None],
-                (out_weights(mu) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None],
+                (out_weights(mu, active) * w(outs[0]) * (parts.D * m_a) ** 2)[:, None],
             )
             g_extra = (
                 jnp.ones_like(nu)[:, None],
-                (out_weights(nu) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None],
+                (out_weights(nu, active) * w(outs[1]) * (parts.D * m_b) ** 2)[:, None],
             )
         f = _sweep(
             f,
@@ -317,7 +367,7 @@ def irls(
         return f, g
 
     def scored(f, g):
-        return _scored(A, B, f, g, parts, opts.loss)
+        return _scored(A, B, f, g, parts, opts.loss, active)
 
     def running(state):
         r, _, _, _, best, previous, _ = state
@@ -373,6 +423,46 @@ def _extend(pts: MeshPoints, A: Sampled, B: Sampled, n_new: int, m=None) -> Mesh
     )
 
 
+@jax.jit
+def _extend_padded(pts: MeshPoints, A: Sampled, B: Sampled, n_old, n_new, m=None) -> MeshPoints:
+    """``_extend`` on points padded to all of A's samples, with traced counts: the images of
+    samples [n_old, n_new) placed from the first n_old, every other point unchanged (none
+    when n_old = n_new).  The same placements: the padded columns have zero weight."""
+    index = jnp.arange(pts.faces.shape[0], dtype=jnp.int32)
+    mu = A.measure if m is None else A.measure * m[: A.n_samples] ** 2
+    mu = jnp.where(index < n_old, mu, 0.0)
+    new = place_at_vertices(
+        B, best_placement_vertices(field(B, pts), mu, A.sample_geodesics(), B.valid)
+    )
+    take = (index >= n_old) & (index < n_new)
+    return MeshPoints(
+        jnp.where(take, new.faces, pts.faces), jnp.where(take[:, None], new.bary, pts.bary)
+    )
+
+
+def _padded_points(pts: MeshPoints, n: int) -> MeshPoints:
+    """``pts`` followed by copies of its first point, n in all (placeholders out of play)."""
+    extra = n - pts.faces.shape[0]
+    return MeshPoints(
+        jnp.concatenate([pts.faces, jnp.repeat(pts.faces[:1], extra)]),
+        jnp.concatenate([pts.bary, jnp.repeat(pts.bary[:1], extra, axis=0)]),
+    )
+
+
+def level_groups(sizes: tuple[int, ...], n_parallel: int, opts: GMDSOptions, merge: bool = True):
+    """The levels ``sizes`` as groups, each run as one compiled loop: with ``merge``, the
+    first two together if every hypothesis goes through both (``n_parallel`` ≥ 2) and their
+    IRLS rounds agree (``rounds`` at full resolution against ``coarse_rounds``); every other
+    level alone.  A level costs about V × n per point and hypothesis, so padding n0 to 2 n0
+    costs the hypotheses' n0 level its time again, and a finer level padded to the next
+    would cost nearly as much as that level."""
+    pair = (
+        merge and n_parallel >= 2 and (sizes[1] != sizes[-1] or opts.rounds == opts.coarse_rounds)
+    )
+    first, rest = ((sizes[:2],), sizes[2:]) if pair else ((), sizes)
+    return first + tuple((n,) for n in rest)
+
+
 def _prefix_parts(parts: Parts | None, n: int) -> Parts | None:
     return (
         None
@@ -391,7 +481,8 @@ def solve_gh(
     N, M = A.n_samples, B.n_samples
     if N != M:
         raise ValueError(f"both shapes need the same number of samples, got {N} and {M}")
-    sizes = levels_for(N, opts.init_points)
+    skip = skips_levels(opts, parts)
+    sizes = levels_for(N, opts.init_points, 4 if skip else 2)
     n0 = sizes[0]
     n_hyp = opts.hypotheses if opts.reflections else 1
     # No more candidates than B has samples (n_samples may be as small as 3).
@@ -411,15 +502,46 @@ def solve_gh(
         B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init
     )
 
-    def level(n, f, g, first):
-        a, b = _prefix(A, n), _prefix(B, n)
-        if not first:
-            m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
-            f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
+    width = max(opts.rounds, opts.coarse_rounds) + 1  # one row of ``stats`` per level
+    m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
+
+    def levels(group, f, g):
+        """The levels of ``group`` from maps of the level before it (or the initial maps, of
+        n0 points): the maps at the group's last level, their score, the history rows.  A group
+        of several levels runs as one loop over them on samples padded to its largest level
+        (``irls``'s ``active``): XLA compiles a solve's IRLS and extension code once per group,
+        not once per level."""
+        n = group[-1]
+        a, b, p = _prefix(A, n), _prefix(B, n), _prefix_parts(parts, n)
         rounds = opts.rounds if n == sizes[-1] else opts.coarse_rounds
-        (f, g, score), history = irls(a, b, f, g, opts, rounds, _prefix_parts(parts, n))
-        width = max(opts.rounds, opts.coarse_rounds) + 1  # one row of ``stats`` per level
-        return f, g, score, jnp.pad(history, (0, width - rounds - 1), constant_values=jnp.nan)
+
+        def pad(history):
+            return jnp.pad(history, (0, width - rounds - 1), constant_values=jnp.nan)
+
+        if len(group) == 1:
+            if f.faces.shape[0] < n:
+                f, g = _extend(f, a, b, n, m_a), _extend(g, b, a, n, m_b)
+            (f, g, score), history = irls(a, b, f, g, opts, rounds, p)
+            return f, g, score, pad(history)[None]
+        before = jnp.asarray((f.faces.shape[0], *group[:-1]), jnp.int32)
+        counts = jnp.asarray(group, jnp.int32)
+        f, g = _padded_points(f, n), _padded_points(g, n)
+
+        def body(k, carry):
+            f, g, _, rows = carry
+            f = _extend_padded(f, a, b, before[k], counts[k], m_a)
+            g = _extend_padded(g, b, a, before[k], counts[k], m_b)
+            (f, g, score), history = irls(a, b, f, g, opts, rounds, p, active=counts[k])
+            return f, g, score, rows.at[k].set(pad(history))
+
+        start = batched_like(
+            (
+                jnp.asarray(jnp.inf, A.measure.dtype),
+                jnp.full((len(group), width), jnp.nan, A.measure.dtype),
+            ),
+            f.bary,
+        )
+        return jax.lax.fori_loop(0, len(group), body, (f, g, *start))
 
     # Every initial map goes through the first ``hypothesis_levels`` coarse levels (the only
     # level if there is one); the best continues alone up to full resolution.
@@ -429,22 +551,24 @@ def solve_gh(
         if opts.hypothesis_levels is None
         else max(1, min(opts.hypothesis_levels, n_coarse))
     )
+    groups = level_groups(sizes, n_parallel, opts, merge=skip)
+    parallel = [k for k, group in enumerate(groups) if group[-1] <= sizes[n_parallel - 1]]
 
     def coarse(fv, gv):
-        f, g, score, rows = place_at_vertices(B, fv), place_at_vertices(A, gv), None, []
-        for k, n in enumerate(sizes[:n_parallel]):
-            f, g, score, history = level(n, f, g, k == 0)
+        f, g, rows = place_at_vertices(B, fv), place_at_vertices(A, gv), []
+        for k in parallel:
+            f, g, score, history = levels(groups[k], f, g)
             rows.append(history)
-        return f, g, score, jnp.stack(rows)
+        return f, g, score, jnp.concatenate(rows)
 
     fs, gs, scores, coarse_stats = jax.vmap(coarse)(f_vertices, g_vertices)
     k = jnp.argmin(scores)
     f, g, rows = jax.tree.map(lambda x: x[k], (fs, gs, coarse_stats))
-    rows = list(rows)
-    for n in sizes[n_parallel:]:
-        f, g, _, history = level(n, f, g, False)
+    rows = [rows]
+    for group in groups[len(parallel) :]:
+        f, g, _, history = levels(group, f, g)
         rows.append(history)
-    stats = jnp.stack(rows)
+    stats = jnp.concatenate(rows)
     dis_f, dis_g, dis_fg, stress = distortions(A, B, f, g)
     return GHSolution(
         f, g, dis_f, dis_g, dis_fg, stress,
