@@ -266,11 +266,9 @@ def test_levels():
     parts = objective.Parts(*(jnp.ones(3),) * 4, jnp.float32(1))
     assert gh.skips_levels(opts) and not gh.skips_levels(opts, parts)
     assert not gh.skips_levels(gj.GMDSOptions(loss="lp", p=1.0))
-    assert gh.level_groups((6, 12, 50), 2, opts) == ((6, 12), (50,))
-    assert gh.level_groups((6, 12, 48, 100), 1, opts) == ((6,), (12,), (48,), (100,))
-    assert gh.level_groups((6, 12, 24), 2, opts, merge=False) == ((6,), (12,), (24,))
-    # the last level's rounds differ from the coarse ones: it runs alone
-    assert gh.level_groups((6, 12), 2, gj.GMDSOptions(rounds=3)) == ((6,), (12,))
+    assert gh.level_groups((6, 12, 50), 2) == ((6, 12), (50,))
+    assert gh.level_groups((6, 12, 48, 100), 1) == ((6,), (12,), (48,), (100,))
+    assert gh.level_groups((6, 12, 24), 2, merge=False) == ((6,), (12,), (24,))
 
 
 def test_padded_extension_places_what_the_extension_places(pair):
@@ -358,7 +356,7 @@ def test_a_vmapped_solve_traces_one_sweep_per_level_group_and_no_conditional(pai
     solve = jax.vmap(lambda a, b: gh.solve_gh(a, b, opts).distance)
     jaxpr = jax.make_jaxpr(solve)(gj.stack([Ap, Bp]), gj.stack([Bp, Ap])).jaxpr
     sizes = gh.levels_for(A.n_samples, opts.init_points)
-    assert len(traced) == len(gh.level_groups(sizes, 2, opts)) == 2  # levels 6 and 12 in one loop
+    assert len(traced) == len(gh.level_groups(sizes, 2)) == 2  # levels 6 and 12 in one loop
     conditionals = [
         e
         for e in _equations(jaxpr)  # JAX's own platform-dependent lowerings aside

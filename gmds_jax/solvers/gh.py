@@ -449,17 +449,14 @@ def _padded_points(pts: MeshPoints, n: int) -> MeshPoints:
     )
 
 
-def level_groups(sizes: tuple[int, ...], n_parallel: int, opts: GMDSOptions, merge: bool = True):
+def level_groups(sizes: tuple[int, ...], n_parallel: int, merge: bool = True):
     """The levels ``sizes`` as groups, each run as one compiled loop: with ``merge``, the
-    first two together if every hypothesis goes through both (``n_parallel`` ≥ 2) and their
-    IRLS rounds agree (``rounds`` at full resolution against ``coarse_rounds``); every other
-    level alone.  A level costs about V × n per point and hypothesis, so padding n0 to 2 n0
-    costs the hypotheses' n0 level its time again, and a finer level padded to the next
-    would cost nearly as much as that level."""
-    pair = (
-        merge and n_parallel >= 2 and (sizes[1] != sizes[-1] or opts.rounds == opts.coarse_rounds)
-    )
-    first, rest = ((sizes[:2],), sizes[2:]) if pair else ((), sizes)
+    first two together if every hypothesis goes through both (``n_parallel`` ≥ 2, so both
+    are coarse levels with ``coarse_rounds``); every other level alone.  A level costs about
+    V × n per point and hypothesis, so padding n0 to 2 n0 costs the hypotheses' n0 level its
+    time again, and a finer level padded to the next would cost nearly as much as that
+    level."""
+    first, rest = ((sizes[:2],), sizes[2:]) if merge and n_parallel >= 2 else ((), sizes)
     return first + tuple((n,) for n in rest)
 
 
@@ -551,7 +548,7 @@ def solve_gh(
         if opts.hypothesis_levels is None
         else max(1, min(opts.hypothesis_levels, n_coarse))
     )
-    groups = level_groups(sizes, n_parallel, opts, merge=skip)
+    groups = level_groups(sizes, n_parallel, merge=skip)
     parallel = [k for k, group in enumerate(groups) if group[-1] <= sizes[n_parallel - 1]]
 
     def coarse(fv, gv):
