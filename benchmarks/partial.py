@@ -70,8 +70,8 @@ from gmds_jax.distances import (
     _solve_partial_result,
     fingerprint,
     gmds_options,
-    host_threads,
     partial_options,
+    role_threads,
 )
 from gmds_jax.problems import sampled
 
@@ -118,7 +118,7 @@ def run_pair(name, a, b, args, lams, onbar_y=None, common_scale=False):
     # Solve in the canonical order of ``partial_similarity``; the results are swapped back to (a, b).
     swap = fingerprint(A) > fingerprint(B)
     Ab, Bb = _bucketed(B, A) if swap else _bucketed(A, B)
-    threads = min(host_threads(args.threads, jax.local_devices()), 2)  # a pair has two roles
+    threads = role_threads(args.threads)
 
     def back(r):
         return r.swapped() if swap else r
@@ -320,7 +320,7 @@ def main():
 
     print(
         f"\n### Time (s; gmds_jax warm = median of {args.repeats}, its frontier's two roles on "
-        f"{min(host_threads(args.threads, jax.local_devices()), 2)} host thread(s); POT = median of {args.pot_repeats}; "
+        f"{role_threads(args.threads)} host thread(s); POT = median of {args.pot_repeats}; "
         f"load average now {os.getloadavg()[0]:.2f})\n"
     )
     print(

@@ -271,6 +271,11 @@ def host_threads(threads: int | None, devices) -> int:
     return positive_int(threads, "threads")
 
 
+def role_threads(threads: int | None) -> int:
+    """Host threads for a frontier's two role assignments: ``host_threads``, at most 2."""
+    return min(host_threads(threads, jax.local_devices()), 2)
+
+
 def _fields(result: eqx.Module) -> dict:
     return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
 
@@ -632,7 +637,7 @@ def partial_similarity(
         alternations=alternations, crispness=crispness, ranked_start=ranked_start
     )
     opts = gmds_options(loss, **options)
-    threads = min(host_threads(threads, jax.local_devices()), 2)  # two roles
+    threads = role_threads(threads)
     check_dtypes(a, b)
     A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
