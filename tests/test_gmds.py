@@ -15,6 +15,7 @@ from gmds_jax.problems import pad_sampled
 from gmds_jax.solvers import gh
 from gmds_jax.solvers.embedding import (
     MeshPoints,
+    best_placement_vertices,
     field,
     place_at_vertices,
     points_xy,
@@ -269,6 +270,30 @@ def test_levels():
     assert gh.level_groups((6, 12, 50), 2) == ((6, 12), (50,))
     assert gh.level_groups((6, 12, 48, 100), 1) == ((6,), (12,), (48,), (100,))
     assert gh.level_groups((6, 12, 24), 2, merge=False) == ((6,), (12,), (24,))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 40), st.integers(1, 9), st.floats(0.0, 0.9))
+def test_best_placement_is_the_first_allowed_weighted_least_squares_vertex(seed, n, k, hidden):
+    """§6.4's interpolation: for each new point the allowed vertex v minimising
+    Σ_j w_j (d(v, p_j) − want_j)², the first on ties, any vertex when none is allowed."""
+    rng = np.random.default_rng(seed)
+    V = int(rng.integers(1, 60))
+    # Distances on a coarse grid make ties (equal rows) common.
+    to_points = np.round(rng.uniform(0, 3, (V, n)), 1)
+    to_points[rng.integers(0, V, V // 3)] = to_points[0]
+    weights = rng.uniform(0, 1, n) * (rng.uniform(size=n) > 0.2)
+    want = np.round(rng.uniform(0, 3, (k, n)), 1)
+    allowed = rng.uniform(size=V) >= hidden
+    with jax.enable_x64(True):
+        got = best_placement_vertices(
+            *(jnp.asarray(x, jnp.float64) for x in (to_points, weights, want)),
+            jnp.asarray(allowed),
+        )
+    cost = np.sum(weights * (to_points[None] - want[:, None]) ** 2, axis=-1)  # (k, V)
+    cost = np.where(allowed, cost, np.inf)
+    np.testing.assert_array_equal(np.asarray(got), np.argmin(cost, axis=1))
+    assert got.dtype == jnp.int32
 
 
 def test_padded_extension_places_what_the_extension_places(pair):

@@ -90,9 +90,17 @@ def best_placement_vertices(to_points, weights, want, allowed):
     to_points: (V, n) distances from every vertex to the placed points; weights: (n,);
     want: (k, n).  Vertices with ``allowed`` False are never chosen (any vertex when none is
     allowed)."""
-    cost = ((to_points**2) @ weights)[:, None] - 2.0 * to_points @ (weights * want).T  # (V, k)
-    cost = jnp.where(allowed[:, None], cost, jnp.inf)  # up to a constant per column
-    return jnp.argmin(cost, axis=0).astype(jnp.int32)
+    # One pass over (k, V, n) with the sum over n fused into it (``sum_last``: in chunks, so
+    # that XLA does not first write the (k, V, n) terms out): the expanded form (two matrix
+    # products of the (V, n) table) costs more on a CPU, where tiny batched products are
+    # library calls, and its argmin over V in (V, k) reads the costs strided.
+    cost = sum_last(weights * (to_points[None] - want[:, None, :]) ** 2)  # (k, V)
+    cost = jnp.where(allowed[None], cost, jnp.inf)
+    # The first minimal vertex by two plain reductions (XLA's argmin is a two-operand
+    # reduction that its CPU backend does not vectorise: several times slower).
+    index = jnp.arange(cost.shape[1], dtype=jnp.int32)
+    best = jnp.min(cost, axis=1, keepdims=True)
+    return jnp.min(jnp.where(cost <= best, index, cost.shape[1] - 1), axis=1)
 
 
 def _quad(H, h, b):
