@@ -1,7 +1,7 @@
 """Gromov-Hausdorff pairs per second: batched GMDS (gmds_jax) vs POT's exact Gromov-Wasserstein.
 
     python benchmarks/pairwise.py [--n-samples 25 50 100 200] [--pairs 64] [--pairs-large 8]
-                                  [--batch-size 16] [--batch-sizes 1 8 32] [--repeats 3]
+                                  [--batch-size 16] [--batch-sizes 1 8 32] [--repeats 3] [--quality-n 50]
                                   [--matrix-folder DIR [--matrix-shapes 30] [--matrix-vertices 1000]
                                    [--matrix-samplings K] [--matrix-options "--distance lp --p 1"]
                                    [--matrix-only]]
@@ -20,7 +20,9 @@ reports it for its maps (points anywhere on the meshes, interpolated distances);
 coupling T is turned into maps f = argmax of each row, g = argmax of each column (sample to
 sample) and their distortion is evaluated on the sample matrices.  "within 5 %" = how often a
 method's value is ≤ 1.05 × the smaller of the two for that pair (lower is better).
-N ≥ 100 uses ``--pairs-large`` pairs.  Then time per pair vs batch size at N = 50.
+N ≥ 100 uses ``--pairs-large`` pairs.  Then the same quality over every pair of the 20 shapes
+(190) at N = 50 (``--quality-n``; 0 skips it): 32 pairs leave "within 5 %" a few pairs' noise
+(one pair is 3 %).  Then time per pair vs batch size at N = 50.
 
 With ``--matrix-folder`` (e.g. ../shared/data/tari1000), what a user waits for: the whole
 ``gmds-jax matrix`` command on the first ``--matrix-shapes`` images of the folder (every
@@ -106,6 +108,27 @@ def pot_runner(Cs, ps, ia, ib):
         return out
 
     return run
+
+
+def quality(d_gmds, d_pot) -> dict:
+    """The quality columns of two methods' GH values on the same pairs (lower is better)."""
+    best = np.minimum(d_gmds, d_pot)
+    return dict(
+        ok_gmds=np.mean(d_gmds <= 1.05 * best),
+        ok_pot=np.mean(d_pot <= 1.05 * best),
+        wins=np.mean(d_gmds < d_pot),
+        median_gmds=np.median(d_gmds),
+        median_pot=np.median(d_pot),
+    )
+
+
+def pot_values(Cs, ps, ia, ib):
+    """GH distortion of POT's couplings as maps (row / column argmax), and the couplings."""
+    pot = pot_runner(Cs, ps, ia, ib)()
+    d = np.array(
+        [discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0)) for (T, _), i, j in zip(pot, ia, ib)]
+    )
+    return d, pot
 
 
 def whole_matrix(
@@ -194,6 +217,9 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
+        "--quality-n", type=int, default=50, help="N of the all-pairs quality table (0: none)"
+    )
+    ap.add_argument(
         "--matrix-folder",
         default=None,
         help="also time whole `gmds-jax matrix` runs on this folder of images",
@@ -234,7 +260,7 @@ def main():
         f"{jax.device_count()} device(s); POT {ot.__version__}; GMDS batch {args.batch_size}"
     )
 
-    results = []
+    results, all_pairs = [], None
     for N in args.n_samples:
         P = args.pairs if N < 100 else min(args.pairs, args.pairs_large)
         sel = order[:P]
@@ -250,16 +276,8 @@ def main():
         t_gmds2 = median_time(run2, args.repeats, warmup=True)
         Cs = [np.asarray(x.sample_geodesics(), np.float64) for x in prepared]
         ps = [np.asarray(x.measure, np.float64) / float(np.sum(x.measure)) for x in prepared]
-        prun = pot_runner(Cs, ps, ia, ib)
-        pot = prun()
-        t_pot = median_time(prun, args.repeats, warmup=False)
-        d_pot = np.array(
-            [
-                discrete_gh(Cs[i], Cs[j], T.argmax(1), T.argmax(0))
-                for (T, _), i, j in zip(pot, ia, ib)
-            ]
-        )
-        best = np.minimum(d_gmds, d_pot)
+        d_pot, pot = pot_values(Cs, ps, ia, ib)
+        t_pot = median_time(pot_runner(Cs, ps, ia, ib), args.repeats, warmup=False)
         results.append(
             dict(
                 N=N,
@@ -268,13 +286,13 @@ def main():
                 t_gmds2=t_gmds2,
                 t_first=t_first,
                 t_pot=t_pot,
-                d_gmds=d_gmds,
-                d_pot=d_pot,
-                ok_gmds=np.mean(d_gmds <= 1.05 * best),
-                ok_pot=np.mean(d_pot <= 1.05 * best),
                 gw=np.array([g for _, g in pot]),
+                **quality(d_gmds, d_pot),
             )
         )
+        if N == args.quality_n:  # every pair, on the program compiled above
+            d_all = gmds_runner(stack, iu, ju, min(args.batch_size, P), opts)()
+            all_pairs = quality(d_all, pot_values(Cs, ps, iu, ju)[0])
         print(
             f"  N={N}: {P} pairs done (first GMDS call incl. compile {t_first:.1f} s)", flush=True
         )
@@ -289,9 +307,20 @@ def main():
         g, p = r["P"] / r["t_gmds"], r["P"] / r["t_pot"]
         print(
             f"| {r['N']} | {r['P']} | {g:.2f} | {p:.2f} | {g / p:.3f} | {r['t_pot'] / r['t_gmds2']:.3f} | {1e3 * r['t_gmds'] / r['P']:.1f} | "
-            f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {np.median(r['d_gmds']):.4f} | "
-            f"{np.median(r['d_pot']):.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
-            f"{100 * np.mean(r['d_gmds'] < r['d_pot']):.0f} % |"
+            f"{1e3 * r['t_pot'] / r['P']:.1f} | {r['t_first'] - r['t_gmds']:.1f} | {r['median_gmds']:.4f} | "
+            f"{r['median_pot']:.4f} | {100 * r['ok_gmds']:.0f} % | {100 * r['ok_pot']:.0f} % | "
+            f"{100 * r['wins']:.0f} % |"
+        )
+    if all_pairs is not None:
+        q = all_pairs
+        print(f"\n### Quality over all {len(iu)} pairs, N = {args.quality_n}\n")
+        print(
+            "| median GH GMDS | median GH POT-map | GMDS within 5 % | POT within 5 % | GMDS < POT |"
+        )
+        print("|---|---|---|---|---|")
+        print(
+            f"| {q['median_gmds']:.4f} | {q['median_pot']:.4f} | {100 * q['ok_gmds']:.1f} % | "
+            f"{100 * q['ok_pot']:.1f} % | {100 * q['wins']:.1f} % |"
         )
 
     # time per pair vs batch size (N = 50, or the first N given)
