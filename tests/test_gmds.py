@@ -158,6 +158,42 @@ def test_discrete_initialisation_maps_a_shape_onto_itself(pair):
     np.testing.assert_array_equal(np.asarray(maps[0]), np.asarray(A.samples[:5]))
 
 
+def _gw_energy(DA, DB, T):
+    """Σ_ijkl (DA_ik − DB_jl)² T_ij T_kl, the square-loss GW energy of a coupling."""
+    return np.einsum("ijkl,ij,kl->", (DA[:, None, :, None] - DB[None, :, None, :]) ** 2, T, T)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_gw_coupling_is_a_coupling_below_the_product_couplings_gw_energy(seed):
+    from gmds_jax.solvers.init import gw_coupling
+
+    rng = np.random.default_rng(seed)
+    n, m = (int(k) for k in rng.integers(3, 16, 2))
+    X, Y = rng.normal(size=(n, 2)), rng.normal(size=(m, 2)) * rng.uniform(0.01, 100)
+    DA, DB = (np.linalg.norm(Z[:, None] - Z[None], axis=-1) for Z in (X, Y))
+    p, q = rng.uniform(0.2, 1.0, n), rng.uniform(0.2, 1.0, m)
+    p, q = p / p.sum(), q / q.sum()
+    with jax.enable_x64(True):
+        T = np.asarray(jax.jit(gw_coupling)(DA, DB, p, q))
+    assert np.all(T >= 0)
+    # Sinkhorn ends on the column update: columns exact, rows after 5 warm iterations close.
+    np.testing.assert_allclose(T.sum(0), q, rtol=1e-9)
+    np.testing.assert_allclose(T.sum(1), p, atol=0.25 * p.min())
+    assert _gw_energy(DA, DB, T) < _gw_energy(DA, DB, np.outer(p, q))
+
+
+def test_the_gw_start_maps_a_shape_onto_itself(pair):
+    """A shape against itself: the coupling's maps send the coarse samples home (the
+    discrete search does too: ``test_discrete_initialisation_maps_a_shape_onto_itself``)."""
+    from gmds_jax.solvers.init import gw_maps
+
+    _, _, (A, _) = pair
+    f, g = jax.jit(gw_maps, static_argnums=(2, 3))(A, A, 12, 6)
+    np.testing.assert_array_equal(np.asarray(f), np.asarray(A.samples[:6]))
+    np.testing.assert_array_equal(np.asarray(g), np.asarray(A.samples[:6]))
+
+
 def _discrete_maps(A, B, n0, k, **kw):
     """``best_discrete_maps`` compiled whole (faster than op by op)."""
     from gmds_jax.solvers.init import best_discrete_maps

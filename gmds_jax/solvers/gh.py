@@ -41,7 +41,7 @@ from .embedding import (
     sweep,
     with_field,
 )
-from .init import best_discrete_maps, descriptors, init_method
+from .init import best_discrete_maps, descriptors, gw_maps, init_method
 
 __all__ = [
     "GMDSOptions", "GHSolution", "solve_gh", "irls", "converged_history", "levels_for",
@@ -73,6 +73,10 @@ class GMDSOptions:
       reflections: also refine the best orientation-reversing initial map, keep the better.
       hypotheses: initial maps refined together (4, default: per orientation the best and a
         second, different map; 2: the best per orientation); the best goes on.
+      gw_start: the last of the ``hypotheses`` (when there are at least 2) is the map of an
+        entropic Gromov-Wasserstein coupling of the 2 n0 coarsest samples (``init.gw_maps``)
+        instead of the discrete search's (default True; the partial problem keeps the
+        discrete starts: its part-weighted solves and its robust ranking maps).
       hypothesis_levels: how many levels all hypotheses go through before the best one goes on
         alone (default 2: the best after level 12 goes on, of 6, 12, 50 or 6, 12, 24, 50:
         ``levels_for``; None: all but the last).
@@ -97,6 +101,7 @@ class GMDSOptions:
     mixed_weight: float = 1.0
     reflections: bool = True
     hypotheses: int = 4
+    gw_start: bool = True
     hypothesis_levels: int | None = 2
     tol: float = 1e-2
     early_stop: bool = False
@@ -499,6 +504,14 @@ def solve_gh(
         B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init
     )
 
+    if opts.gw_start and parts is None and n_hyp >= 2:
+        # One start from a coupling of the coarse samples in place of the discrete search's
+        # last (second orientation-reversing) map: on the dev benchmark's 2 × 190 pairs the GH
+        # distortion within 5 % of the better of GMDS and POT's exact GW for 98 and 96 % of
+        # the pairs, against 82 and 87 %, at the same number of refined hypotheses.
+        f_gw, g_gw = gw_maps(A, B, min(2 * n0, N), n0)
+        f_vertices = f_vertices.at[-1].set(f_gw)
+        g_vertices = g_vertices.at[-1].set(g_gw)
     width = max(opts.rounds, opts.coarse_rounds) + 1  # one row of ``stats`` per level
     m_a, m_b = (None, None) if parts is None else (parts.m_a, parts.m_b)
 

@@ -24,7 +24,24 @@ from .._ops import batched_like
 from ..objective import Parts
 from ..problems import Sampled
 
-__all__ = ["histograms", "histograms_from_balls", "descriptors", "candidates", "best_discrete_maps"]
+__all__ = [
+    "histograms",
+    "histograms_from_balls",
+    "descriptors",
+    "candidates",
+    "best_discrete_maps",
+    "gw_coupling",
+    "gw_maps",
+]
+
+#: the entropic Gromov-Wasserstein start (``gw_maps``): ε relative to the mean cost, outer
+#: linearisations, and Sinkhorn iterations per linearisation (warm-started from the last).
+#: Chosen on the 2 × 190 built-in pairs of the dev benchmark (ε 0.005-0.2, 5-20 outer steps,
+#: 5-50 inner, cold or warm Sinkhorn starts): smaller ε and more outer steps find the better
+#: basin more often, up to 0.02 and 20; warm starts make 5 inner iterations as good as 50 cold.
+GW_EPSILON = 0.02
+GW_OUTER = 20
+GW_INNER = 5
 
 
 def histograms(X: Sampled, distances, radius, bins: int, vertex_weights=None):
@@ -329,3 +346,52 @@ def best_discrete_maps(
     maps, dis = (jnp.concatenate(x) for x in zip(*pools))
     chosen = _orientation_choice(A, B, maps, dis, n_maps)
     return B.samples[maps[chosen]], dis[chosen]
+
+
+def gw_coupling(DA, DB, p, q, epsilon=GW_EPSILON, outer=GW_OUTER, inner=GW_INNER):
+    """(n, m) entropic Gromov-Wasserstein coupling (square loss) of two finite metric
+    spaces: distances DA (n, n), DB (m, m), probability weights p (n,), q (m,).
+
+    Peyré, Cuturi and Solomon (2016): ``outer`` times, linearise the GW energy at the current
+    coupling T, C = c(DA, DB) − 2 DA T DBᵀ, and solve the entropic transport of C with
+    ``inner`` log-domain Sinkhorn iterations, warm-started from the previous dual potentials;
+    ε = ``epsilon`` × the mean of the constant part of C (scale-free).  A fixed number of steps:
+    pure, vmappable, no conditionals."""
+    log_p, log_q = jnp.log(p), jnp.log(q)
+    constant = (DA**2 @ p)[:, None] + (DB**2 @ q)[None, :]
+    eps = epsilon * jnp.mean(constant)
+
+    def linearised(_, state):
+        T, u, v = state
+        K = -(constant - 2.0 * DA @ T @ DB.T) / eps
+
+        def sinkhorn(_, uv):
+            u, v = uv
+            u = log_p - jax.nn.logsumexp(K + v[None, :], axis=1)
+            return u, log_q - jax.nn.logsumexp(K + u[:, None], axis=0)
+
+        u, v = jax.lax.fori_loop(0, inner, sinkhorn, (u, v))
+        return jnp.exp(K + u[:, None] + v[None, :]), u, v
+
+    start = (jnp.outer(p, q), jnp.zeros_like(p), jnp.zeros_like(q))
+    return jax.lax.fori_loop(0, outer, linearised, start)[0]
+
+
+def gw_maps(A: Sampled, B: Sampled, n: int, n0: int):
+    """(n0,) vertex indices of B and (n0,) of A: a start for f (A's first n0 samples into B)
+    and for g (B's into A), each sample sent to where the entropic GW coupling (``gw_coupling``)
+    of the first n samples of A and of B puts most of its mass.
+
+    The discrete search (``best_discrete_maps``) ranks maps of n0 points by their distortion
+    among K descriptor candidates; between shapes of different classes the candidates can
+    miss the basin a coupling of all n samples finds (the maps of POT's exact GW were then the
+    better start for 34 of 190 dev-benchmark pairs)."""
+    DA, DB = A.sample_geodesics()[:n, :n], B.sample_geodesics()[:n, :n]
+    # A sample's Voronoi measure can be zero (a degenerate cell): a floor keeps its log finite.
+    tiny = jnp.finfo(DA.dtype).tiny
+    p = jnp.maximum(A.measure[:n], tiny)
+    q = jnp.maximum(B.measure[:n], tiny)
+    T = gw_coupling(DA, DB, p / jnp.sum(p), q / jnp.sum(q))
+    f = B.samples[jnp.argmax(T[:n0], axis=1)]
+    g = A.samples[jnp.argmax(T[:, :n0], axis=0)]
+    return f.astype(jnp.int32), g.astype(jnp.int32)

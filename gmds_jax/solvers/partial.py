@@ -467,7 +467,11 @@ def solve_partial(
         # at unit diameter), which give up on what the other shape lacks; and map-free, by
         # how badly the other shape matches each sample's distance distribution.
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
-        robust_opts = dataclasses.replace(opts, loss=GemanMcClure(popts.ranked_start))
+        # The discrete starts only, as for the part-weighted solves: the rankings and the
+        # alternation were chosen with them, and the GW start was not measured here.
+        robust_opts = dataclasses.replace(
+            opts, loss=GemanMcClure(popts.ranked_start), gw_start=False
+        )
         robust = solve_gh(rescaled(A, unit), rescaled(B, unit), robust_opts)
         by_residual, by_region = _worst_first(A, B, robust.f, robust.g)
         by_distribution = jnp.argsort(-_distribution_scores(A, B))
