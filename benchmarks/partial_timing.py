@@ -2,6 +2,9 @@
 
     python benchmarks/partial_timing.py [--cases 3] [--seed 5] [--repeats 3] [--n-vertices 800]
     PYTHONPATH=/path/to/other/checkout python benchmarks/partial_timing.py   # the other version
+    python benchmarks/partial_timing.py --save-masks cases.npz     # the cases' masks, for
+    PYTHONPATH=/path/to/old python benchmarks/partial_timing.py --masks cases.npz  # versions
+                                                                   # without datasets.part_cases
 
 Pairs: the unmodified and the modified silhouette of ``datasets.part_cases(cases, seed)``, the
 default 9 λ values and 50 samples.  Prints the first call (trace, compilation and solve: run
@@ -28,14 +31,24 @@ def main():
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--n-vertices", type=int, default=800)
+    ap.add_argument("--masks", help="time the (base, modified) masks of this .npz instead")
+    ap.add_argument("--save-masks", help="write the cases' masks to this .npz (base0, mask0, ...)")
     args = ap.parse_args()
     print("library", gj.__file__)
+    if args.masks:
+        with np.load(args.masks) as z:
+            masks = [(z[f"base{k}"], z[f"mask{k}"]) for k in range(len(z.files) // 2)]
+    else:
+        masks = [(c.base, c.mask) for c in datasets.part_cases(args.cases, seed=args.seed)]
+    if args.save_masks:
+        np.savez(args.save_masks, **{f"{name}{k}": m for k, pair in enumerate(masks)
+                                     for name, m in zip(("base", "mask"), pair)})  # fmt: skip
     pairs = [
         (
-            gj.load_shape(c.base, n_vertices=args.n_vertices),
-            gj.load_shape(c.mask, n_vertices=args.n_vertices),
+            gj.load_shape(base, n_vertices=args.n_vertices),
+            gj.load_shape(mask, n_vertices=args.n_vertices),
         )
-        for c in datasets.part_cases(args.cases, seed=args.seed)
+        for base, mask in masks
     ]
     t0 = time.perf_counter()
     gj.partial_similarity(*pairs[0]).salukwadze.block_until_ready()
