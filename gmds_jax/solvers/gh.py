@@ -71,8 +71,10 @@ class GMDSOptions:
         sweeps: sweeps (joint block step + hops) per map per round.
       mixed_weight: weight of the mixed term dis(f, g) relative to dis f and dis g.
       reflections: also refine the best orientation-reversing initial map, keep the better.
-      hypotheses: initial maps refined together (4, default: per orientation the best and a
-        second, different map; 2: the best per orientation); the best goes on.
+      hypotheses: initial maps refined together (4, default: per orientation the best, the
+        second orientation-preserving map and, with ``gw_start``, the GW map in place of the
+        second orientation-reversing one; 2: the best per orientation, or the best preserving
+        map and the GW map); the best goes on.
       gw_start: the last of the ``hypotheses`` (when there are at least 2) is the map of an
         entropic Gromov-Wasserstein coupling of the 2 n0 coarsest samples (``init.gw_maps``)
         instead of the discrete search's (default True; the partial problem keeps the

@@ -373,7 +373,8 @@ def gw_coupling(DA, DB, p, q, epsilon=GW_EPSILON, outer=GW_OUTER, inner=GW_INNER
         u, v = jax.lax.fori_loop(0, inner, sinkhorn, (u, v))
         return jnp.exp(K + u[:, None] + v[None, :]), u, v
 
-    start = (jnp.outer(p, q), jnp.zeros_like(p), jnp.zeros_like(q))
+    # Batched from the start under vmap (``batched_like``): the loop body is traced once.
+    start = batched_like((jnp.outer(p, q), jnp.zeros_like(p), jnp.zeros_like(q)), constant)
     return jax.lax.fori_loop(0, outer, linearised, start)[0]
 
 
@@ -384,8 +385,8 @@ def gw_maps(A: Sampled, B: Sampled, n: int, n0: int):
 
     The discrete search (``best_discrete_maps``) ranks maps of n0 points by their distortion
     among K descriptor candidates; between shapes of different classes the candidates can
-    miss the basin a coupling of all n samples finds (the maps of POT's exact GW were then the
-    better start for 34 of 190 dev-benchmark pairs)."""
+    miss the basin that a coupling of all n samples finds (on 34 of the dev benchmark's 190
+    pairs the maps of POT's exact GW coupling had a distortion more than 5 % lower)."""
     DA, DB = A.sample_geodesics()[:n, :n], B.sample_geodesics()[:n, :n]
     # A sample's Voronoi measure can be zero (a degenerate cell): a floor keeps its log finite.
     tiny = jnp.finfo(DA.dtype).tiny
