@@ -194,6 +194,22 @@ def test_the_gw_start_maps_a_shape_onto_itself(pair):
     np.testing.assert_array_equal(np.asarray(g), np.asarray(A.samples[:6]))
 
 
+def test_the_gw_start_is_refined_as_a_hypothesis(pair, monkeypatch):
+    """With every discrete start wrong (a shape against itself, its coarse samples sent to
+    themselves in reverse order), the solve recovers the isometry only through the GW start."""
+    _, _, (A, _) = pair
+
+    def reversed_maps(A_, B_, n0, *args, n_maps, **kwargs):
+        return jnp.broadcast_to(B_.samples[:n0][::-1], (n_maps, n0)), jnp.zeros(n_maps)
+
+    monkeypatch.setattr(gh, "_best_maps", reversed_maps)
+    solve = jax.jit(gh.solve_gh, static_argnames="opts")
+    with_gw = float(solve(A, A, gj.GMDSOptions()).distance)
+    without = float(solve(A, A, gj.GMDSOptions(gw_start=False)).distance)
+    assert with_gw == pytest.approx(0.0, abs=1e-3 * float(A.diameter))
+    assert without > 0.05 * float(A.diameter), without
+
+
 def _discrete_maps(A, B, n0, k, **kw):
     """``best_discrete_maps`` compiled whole (faster than op by op)."""
     from gmds_jax.solvers.init import best_discrete_maps

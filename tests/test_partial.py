@@ -619,3 +619,29 @@ def test_frontier_program_holds_each_solver_once(shapes):
         lambda X, Y: gj.solve_partial(X, Y, jnp.array([0.0, 0.1]), opts, gj.PartialOptions())
     )(A, B).jaxpr
     assert _irls_loops(frontier) == 2 * per_gmds + 1
+
+
+def test_the_frontier_keeps_the_discrete_starts(shapes, monkeypatch):
+    """The partial problem's solves (the robust ranking maps, the part-weighted ones) start
+    from the discrete search only: its starts were chosen with them, its frontiers are those
+    of before the GW start (``GMDSOptions.gw_start``); a plain GH solve uses the GW start."""
+    from gmds_jax.solvers import gh
+
+    calls = []
+    real = gh.gw_maps
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(gh, "gw_maps", counted)
+    a, b, _, _ = shapes
+    A, B = gj.sampled(a, 12), gj.sampled(b, 12)
+    jax.make_jaxpr(
+        lambda X, Y: gj.solve_partial(
+            X, Y, jnp.array([0.0, 0.1]), gj.GMDSOptions(), gj.PartialOptions()
+        )
+    )(A, B)
+    assert calls == []
+    jax.make_jaxpr(lambda X, Y: solve_gh(X, Y).distance)(A, B)
+    assert calls == [1]
