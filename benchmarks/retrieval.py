@@ -200,7 +200,7 @@ def main():
     rows = []
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
     (D_gh, L_gh), t = timed(
-        lambda: gj.pairwise_distances(shapes, kind="gh", lower_bounds=True, **run)
+        lambda: gj.pairwise_distances(shapes, kind="gh", distance="linf", lower_bounds=True, **run)
     )
     rows.append(("GMDS GH L∞ (gmds_jax)", D_gh, t))
     for p in args.lp:
@@ -208,7 +208,7 @@ def main():
         rows.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", D, t))
     if args.samplings > 1:
         many = dict(run, samplings=args.samplings)
-        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", **many))
+        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="linf", **many))
         rows.append((f"GMDS GH L∞, least of {args.samplings} samplings (gmds_jax)", D, t))
         for p in args.lp:
             D, t = timed(

@@ -120,7 +120,7 @@ def _cmd_shape(args) -> int:
     return 0
 
 
-def _add_gh_options(p: argparse.ArgumentParser) -> None:
+def _add_gh_options(p: argparse.ArgumentParser, matrix: bool = False) -> None:
     p.add_argument(
         "--n-samples",
         type=_integer(3),
@@ -130,9 +130,11 @@ def _add_gh_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--loss",
         choices=("linf", "l2"),
-        default="linf",
-        help="GMDS loss (default linf, the paper's)",
-    )
+        default=None if matrix else "linf",
+        help="GMDS loss (default: the one --distance is: L_p, or linf with --distance linf)"
+        if matrix
+        else "GMDS loss (default linf, the paper's)",
+    )  # fmt: skip
     p.add_argument(
         "--normalize",
         choices=("area", "none"),
@@ -430,9 +432,11 @@ def _cmd_matrix(args) -> int:
         )
     if args.kind == "partial" and args.samplings != 1:
         raise ValueError("--samplings: only with --kind gh or cf")
+    if args.kind == "gh" and args.distance is None:  # pairwise_distances' default
+        args.distance = "linf" if args.loss == "linf" else "lp"
     if args.p is not None and args.distance != "lp":
         raise ValueError("--p is the exponent of --distance lp")
-    if args.kind == "cf" and args.loss != "linf":
+    if args.kind == "cf" and args.loss is not None:
         raise ValueError(f"--loss {args.loss}: canonical forms (--kind cf) take no GMDS loss")
     check_output_path(args.out, "--out")
     check_output_path(_names_path(args.out), "--out (row names)")
@@ -479,7 +483,7 @@ def _cmd_matrix(args) -> int:
     )
     settings = dict(
         kind=args.kind, n_samples=args.n_samples, normalize=args.normalize, batch_size=args.batch_size, threads=args.threads,
-        loss=None if args.kind == "cf" or (args.loss == "linf" and args.distance == "lp") else args.loss,
+        loss=None if args.kind == "cf" else args.loss,
         block_size=args.block_size, devices=args.devices, **gh,
     )  # fmt: skip
     with _prepared(paths, args, gj.pairwise.prepared_samples(args.kind, args.n_samples)) as shapes:
@@ -647,7 +651,8 @@ def _cmd_demo(args) -> int:
     ]
     labels = [p.class_name for p in poses]
     t0 = time.perf_counter()
-    D = gj.pairwise_distances(posed, n_samples=args.n_samples)
+    # The paper's L∞ value (the report's key), not the matrix default L_p: one GH program to compile.
+    D = gj.pairwise_distances(posed, n_samples=args.n_samples, distance="linf")
     matrix_seconds = time.perf_counter() - t0
     names = [f"{lab}-{k % args.poses}" for k, lab in enumerate(labels)]
     _save_matrix(D, names, os.path.join(args.out, "distances.npy"))
@@ -835,12 +840,12 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument(
         "--distance", choices=("linf", "lp"), default=None,
-        help="gh value of each pair: linf (default with --loss linf: ½ max distortion, the paper's) or lp "
-        "(½ measure-weighted L_p mean distortion at --p, of maps optimised for it; default with --loss l2)",
+        help="gh value of each pair: lp (default: ½ measure-weighted L_p mean distortion at --p, of maps "
+        "optimised for it; the best retrieval measured) or linf (default with --loss linf: ½ max distortion, the paper's)",
     )  # fmt: skip
     p.add_argument(
-        "--p", type=_number(1.0), default=None, help="exponent of --distance lp (default 2)"
-    )
+        "--p", type=_number(1.0), default=None, help="exponent of --distance lp (default 1; 2 with --loss l2)"
+    )  # fmt: skip
     p.add_argument(
         "--lower-bounds",
         action="store_true",
@@ -913,7 +918,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --coordinator: this process's rank (0 writes the outputs)",
     )
     _add_mesh_options(p)
-    _add_gh_options(p)
+    _add_gh_options(p, matrix=True)
     p.set_defaults(func=_cmd_matrix)
 
     p = sub.add_parser(

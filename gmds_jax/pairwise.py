@@ -59,6 +59,9 @@ __all__ = [
 NORMALIZATIONS = ("area", "none")
 KINDS = ("gh", "cf", "partial")
 DISTANCES = ("linf", "lp")
+#: the exponent of ``distance="lp"`` when none is given: the best retrieval of p = 1, 2, 4 on
+#: Kimia-99 and Tari-1000 (README, "Retrieval, L_p distances and certified bounds").
+DEFAULT_P = 1.0
 #: the fewest samples a canonical form (``kind="cf"``) embeds
 CF_SAMPLES = 100
 #: a block pair's stacks up to this many bytes are read while its programs compile (or load);
@@ -457,12 +460,16 @@ def pairwise_distances(
         that many.  In a multi-process run (``jax.distributed.initialize``) each process solves
         every ``jax.process_count()``-th chunk on its own devices and the values are gathered
         through JAX, so every process returns the whole matrix.
-      distance: for kind="gh", the value of each pair: "linf" (½ max distortion, the paper's
-        d_GH estimate) or "lp" (``GHResult.lp_distance``, the measure-weighted L_p mean at
-        ``p``, default 2).  The maps are optimised for it: by default loss "lp" with that p for
-        "lp" and "linf" for "linf" (with ``loss`` given, "lp" for the losses "l2" / "lp").
+      distance: for kind="gh", the value of each pair: "lp" (``GHResult.lp_distance``, ½ the
+        measure-weighted L_p mean distortion at ``p``, default 1: the default, the best
+        retrieval distance measured on Kimia-99 and Tari-1000) or "linf" (½ max distortion,
+        the paper's d_GH estimate, what ``gromov_hausdorff(...).distance`` is).  The maps are
+        optimised for it: by default loss "lp" with that p for "lp" and "linf" for "linf"
+        (with ``loss`` given and no ``distance``: "lp" for the losses "l2" / "lp", else "linf").
       lower_bounds: also return the (K, K) matrix of ``GHResult.lower_bound`` (kind="gh"):
-        ``(D, L)``, each L ≤ the L∞ distance of the same maps.
+        ``(D, L)``, each L ≤ the L∞ distance of the same maps, so with ``distance="linf"``
+        d_GH of the sampled spaces lies in [L, D]; the L_p value is no upper bound of d_GH
+        and may lie below L.
       samplings: kind="gh" or "cf": solve every pair on this many intrinsic farthest-point
         samplings of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the
         sequence started from the k-th sample of the default one) and keep the least value (and
@@ -560,12 +567,12 @@ def _solver_settings(kind: str, loss, distance, lower_bounds: bool, options: dic
         )
     if distance is not None and distance not in DISTANCES:
         raise ValueError(f"distance must be one of {DISTANCES}, got {distance!r}")
-    if loss is None:
-        loss = "lp" if distance == "lp" else "linf"
+    if loss is None:  # kind="gh" defaults to the L_p value (measured best for retrieval)
+        loss = "lp" if kind == "gh" and distance != "linf" else "linf"
     if distance is None:
         distance = "lp" if loss in ("l2", "lp") else "linf"
     if loss == "lp" and options.get("p") is None:
-        options["p"] = 2.0
+        options["p"] = DEFAULT_P
     values = (distance, "lower_bound") if lower_bounds else (distance,)
     opts = gmds_options(loss, **options) if kind != "cf" else None
     return opts, popts, lambdas, values

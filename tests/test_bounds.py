@@ -148,7 +148,9 @@ def test_the_tables_are_those_of_the_reported_distance(pairs):
 
 @pytest.mark.slow
 def test_matrix_of_lower_bounds_equals_single_calls(small_shapes):
-    D, L = gj.pairwise_distances(small_shapes, n_samples=20, lower_bounds=True, progress=False)
+    D, L = gj.pairwise_distances(
+        small_shapes, n_samples=20, distance="linf", lower_bounds=True, progress=False
+    )
     assert L.shape == D.shape == (3, 3) and np.array_equal(L, L.T) and np.all(np.diag(L) == 0)
     assert np.all(L <= D) and np.all(L[~np.eye(3, dtype=bool)] > 0)
     prepared = gj.pairwise.prepare_shapes(small_shapes, 20)
@@ -180,6 +182,8 @@ def test_matrix_command_writes_lower_bounds(tmp_path):
                 "300",
                 "--n-samples",
                 "20",
+                "--distance",
+                "linf",
                 "--lower-bounds",
             ]
         )

@@ -89,7 +89,8 @@ def test_pairwise_matrix_is_symmetric_and_matches_single_calls(quads, antlers):
     D = gj.pairwise_distances(shapes, progress=False)
     assert D.shape == (3, 3) and np.all(np.diag(D) == 0) and np.array_equal(D, D.T)
     prepared = gj.pairwise.prepare_shapes(shapes, 50)
-    one = float(gj.gromov_hausdorff(prepared[0], prepared[1]).distance)
+    # the default value: the L_p (p = 1) distance of L_p-optimal maps
+    one = float(gj.gromov_hausdorff(prepared[0], prepared[1], loss="lp", p=1.0).lp_distance)
     assert D[0, 1] == pytest.approx(one, rel=1e-5)
     assert D[0, 2] < D[0, 1] and D[0, 2] < D[1, 2]  # same class is closer
     # normalisation: the unit-area matrix is that of the shapes divided by sqrt(area)

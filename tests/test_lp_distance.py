@@ -47,21 +47,24 @@ def test_lp_matrix_is_the_lp_value_of_lp_optimal_maps(prepared):
 @pytest.mark.parametrize(
     "kwargs, loss, p, values",
     [
-        ({}, "linf", 2.0, ("linf",)),
-        ({"distance": "lp"}, "lp", 2.0, ("lp",)),
+        ({}, "lp", 1.0, ("lp",)),  # the default: the L_p value at p = 1 (best retrieval)
+        ({"distance": "linf"}, "linf", 2.0, ("linf",)),
+        ({"distance": "lp"}, "lp", 1.0, ("lp",)),
         ({"distance": "lp", "p": 6.0}, "lp", 6.0, ("lp",)),
         ({"loss": "l2"}, "l2", 2.0, ("lp",)),  # the L2 maps' own value, not their L∞ distortion
         ({"loss": "lp", "p": 3.0}, "lp", 3.0, ("lp",)),
         ({"loss": "huber", "eps": 0.1}, "huber", 2.0, ("linf",)),
         ({"loss": "linf", "distance": "lp", "p": 4.0}, "linf", 4.0, ("lp",)),
-        ({"lower_bounds": True}, "linf", 2.0, ("linf", "lower_bound")),
+        ({"lower_bounds": True}, "lp", 1.0, ("lp", "lower_bound")),
+        ({"distance": "linf", "lower_bounds": True}, "linf", 2.0, ("linf", "lower_bound")),
+        ({"kind": "partial"}, "linf", 2.0, None),  # the frontier keeps the L∞ loss
     ],
 )
 def test_which_maps_and_value_a_matrix_holds(prepared, monkeypatch, kwargs, loss, p, values):
     seen = []
 
     def chunk(stack_a, stack_b, a, b, opts, popts, lambdas, values):
-        seen.append((opts.loss.name, opts.p, values))
+        seen.append((opts.loss.name, opts.p, None if popts is not None else values))
         return np.zeros((len(a), len(values)))
 
     monkeypatch.setattr(gj.pairwise, "_gh_chunk", chunk)
@@ -83,7 +86,9 @@ def test_distance_options_are_checked(prepared, tmp_path, capsys):
     for k in range(2):
         Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
     out = str(tmp_path / "D.npy")
-    assert main(["matrix", str(folder), "--out", out, "--p", "4"]) == 2
+    assert main(["matrix", str(folder), "--out", out, "--distance", "linf", "--p", "4"]) == 2
+    assert "--p is the exponent of --distance lp" in capsys.readouterr().err
+    assert main(["matrix", str(folder), "--out", out, "--loss", "linf", "--p", "4"]) == 2
     assert "--p is the exponent of --distance lp" in capsys.readouterr().err
     assert main(["matrix", str(folder), "--out", out, "--kind", "cf", "--distance", "lp"]) == 2
     assert "--distance: only with --kind gh" in capsys.readouterr().err

@@ -30,7 +30,7 @@ def test_sampling_k_starts_from_the_kth_sample_of_the_default_one(small_shapes):
 
 def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
     shapes = small_shapes[:3]
-    kw = dict(n_samples=N, progress=False, lower_bounds=True)
+    kw = dict(n_samples=N, progress=False, distance="linf", lower_bounds=True)
     D, L = gj.pairwise_distances(shapes, samplings=3, **kw)
     each = [gj.pairwise_distances(prepare_shapes(shapes, N, sampling=k), **kw) for k in range(3)]
     Ds = np.stack([d for d, _ in each])
