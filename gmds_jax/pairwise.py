@@ -571,7 +571,7 @@ def _solver_settings(kind: str, loss, distance, lower_bounds: bool, options: dic
         loss = "lp" if kind == "gh" and distance != "linf" else "linf"
     if distance is None:
         distance = "lp" if loss in ("l2", "lp") else "linf"
-    if loss == "lp" and options.get("p") is None:
+    if options.get("p") is None and (loss == "lp" or (distance == "lp" and loss == "linf")):
         options["p"] = DEFAULT_P
     values = (distance, "lower_bound") if lower_bounds else (distance,)
     opts = gmds_options(loss, **options) if kind != "cf" else None

@@ -55,6 +55,7 @@ def test_lp_matrix_is_the_lp_value_of_lp_optimal_maps(prepared):
         ({"loss": "lp", "p": 3.0}, "lp", 3.0, ("lp",)),
         ({"loss": "huber", "eps": 0.1}, "huber", 2.0, ("linf",)),
         ({"loss": "linf", "distance": "lp", "p": 4.0}, "linf", 4.0, ("lp",)),
+        ({"loss": "linf", "distance": "lp"}, "linf", 1.0, ("lp",)),
         ({"lower_bounds": True}, "lp", 1.0, ("lp", "lower_bound")),
         ({"distance": "linf", "lower_bounds": True}, "linf", 2.0, ("linf", "lower_bound")),
         ({"kind": "partial"}, "linf", 2.0, None),  # the frontier keeps the L∞ loss
@@ -70,6 +71,41 @@ def test_which_maps_and_value_a_matrix_holds(prepared, monkeypatch, kwargs, loss
     monkeypatch.setattr(gj.pairwise, "_gh_chunk", chunk)
     gj.pairwise_distances(prepared, n_samples=20, progress=False, **kwargs)
     assert set(seen) == {(loss, p, values)}
+
+
+@pytest.mark.parametrize(
+    "args, loss, p, values",
+    [
+        ([], "lp", 1.0, ("lp",)),
+        (["--p", "3"], "lp", 3.0, ("lp",)),
+        (["--distance", "linf"], "linf", 2.0, ("linf",)),
+        (["--loss", "linf"], "linf", 2.0, ("linf",)),
+        (["--loss", "l2"], "l2", 2.0, ("lp",)),
+        (["--loss", "linf", "--distance", "lp"], "linf", 1.0, ("lp",)),
+        (["--lower-bounds"], "lp", 1.0, ("lp", "lower_bound")),
+    ],
+)
+def test_which_maps_and_value_the_matrix_command_writes(
+    tmp_path, monkeypatch, args, loss, p, values
+):
+    from PIL import Image
+
+    folder = tmp_path / "shapes"
+    folder.mkdir()
+    for k in range(2):
+        Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(folder / f"s{k}.png")
+    seen = []
+
+    def chunk(stack_a, stack_b, a, b, opts, popts, lambdas, values):
+        seen.append((opts.loss.name, opts.p, values))
+        return np.ones((len(a), len(values)))
+
+    monkeypatch.setattr(gj.pairwise, "_gh_chunk", chunk)
+    out = str(tmp_path / "D.npy")
+    common = ["--n-vertices", "300", "--n-samples", "20", "--no-cache"]
+    assert main(["matrix", str(folder), "--out", out, *common, *args]) == 0
+    assert set(seen) == {(loss, p, values)}
+    assert np.load(out)[0, 1] == 1.0
 
 
 def test_distance_options_are_checked(prepared, tmp_path, capsys):
