@@ -460,9 +460,9 @@ def pairwise_distances(
         that many.  In a multi-process run (``jax.distributed.initialize``) each process solves
         every ``jax.process_count()``-th chunk on its own devices and the values are gathered
         through JAX, so every process returns the whole matrix.
-      distance: for kind="gh", the value of each pair: "lp" (``GHResult.lp_distance``, ½ the
-        measure-weighted L_p mean distortion at ``p``, default 1: the default, the best
-        retrieval distance measured on Kimia-99 and Tari-1000) or "linf" (½ max distortion,
+      distance: for kind="gh", the value of each pair: "lp" (the default, the best retrieval
+        distance measured on Kimia-99 and Tari-1000: ``GHResult.lp_distance``, ½ the
+        measure-weighted L_p mean distortion at ``p``, default 1) or "linf" (½ max distortion,
         the paper's d_GH estimate, what ``gromov_hausdorff(...).distance`` is).  The maps are
         optimised for it: by default loss "lp" with that p for "lp" and "linf" for "linf"
         (with ``loss`` given and no ``distance``: "lp" for the losses "l2" / "lp", else "linf").

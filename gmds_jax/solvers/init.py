@@ -356,7 +356,10 @@ def gw_coupling(DA, DB, p, q, epsilon=GW_EPSILON, outer=GW_OUTER, inner=GW_INNER
     coupling T, C = c(DA, DB) − 2 DA T DBᵀ, and solve the entropic transport of C with
     ``inner`` log-domain Sinkhorn iterations, warm-started from the previous dual potentials;
     ε = ``epsilon`` × the mean of the constant part of C (scale-free).  A fixed number of steps:
-    pure, vmappable, no conditionals."""
+    pure, vmappable, no conditionals.  The columns sum to q exactly (Sinkhorn ends on them);
+    the rows to p only as far as the iterations converge: to rounding on most inputs, with an
+    L1 error up to 0.31 on a few of 10,001 random spaces of 3-15 points (``tests/test_gmds.py``).
+    Only the argmax of each row and column is used (``gw_maps``)."""
     log_p, log_q = jnp.log(p), jnp.log(q)
     constant = (DA**2 @ p)[:, None] + (DB**2 @ q)[None, :]
     eps = epsilon * jnp.mean(constant)
