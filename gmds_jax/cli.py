@@ -512,8 +512,12 @@ def _cmd_matrix(args) -> int:
     shutil.rmtree(
         chunks, ignore_errors=True
     )  # the matrix is written: its chunks are no longer needed
+    value = args.kind
+    if args.kind == "gh":  # say which value: the default changed from L∞ to L_p on 2026-12-24
+        p = args.p if args.p is not None else (2.0 if args.loss == "l2" else 1.0)
+        value = "gh L∞" if args.distance == "linf" else f"gh L_p, p = {p:g}"
     print(
-        f"wrote {args.out} ({len(names)}×{len(names)}, {args.kind}) and {names_path} in {time.perf_counter() - t0:.1f} s"
+        f"wrote {args.out} ({len(names)}×{len(names)}, {value}) and {names_path} in {time.perf_counter() - t0:.1f} s"
     )
     if args.plot:
         from gmds_jax.plot import _pyplot, plot_shape_space, save_figure

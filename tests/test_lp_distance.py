@@ -86,7 +86,7 @@ def test_which_maps_and_value_a_matrix_holds(prepared, monkeypatch, kwargs, loss
     ],
 )
 def test_which_maps_and_value_the_matrix_command_writes(
-    tmp_path, monkeypatch, args, loss, p, values
+    tmp_path, monkeypatch, capsys, args, loss, p, values
 ):
     from PIL import Image
 
@@ -106,6 +106,8 @@ def test_which_maps_and_value_the_matrix_command_writes(
     assert main(["matrix", str(folder), "--out", out, *common, *args]) == 0
     assert set(seen) == {(loss, p, values)}
     assert np.load(out)[0, 1] == 1.0
+    said = "gh L∞" if values[0] == "linf" else f"gh L_p, p = {p:g}"
+    assert f"(2×2, {said})" in capsys.readouterr().out
 
 
 def test_distance_options_are_checked(prepared, tmp_path, capsys):
