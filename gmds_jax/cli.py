@@ -432,9 +432,8 @@ def _cmd_matrix(args) -> int:
         )
     if args.kind == "partial" and args.samplings != 1:
         raise ValueError("--samplings: only with --kind gh or cf")
-    if args.kind == "gh" and args.distance is None:  # pairwise_distances' default
-        args.distance = "linf" if args.loss == "linf" else "lp"
-    if args.p is not None and args.distance != "lp":
+    value, _ = gj.pairwise.matrix_value(args.kind, args.loss, args.distance)  # with the defaults
+    if args.p is not None and value != "lp":
         raise ValueError("--p is the exponent of --distance lp")
     if args.kind == "cf" and args.loss is not None:
         raise ValueError(f"--loss {args.loss}: canonical forms (--kind cf) take no GMDS loss")
@@ -512,12 +511,12 @@ def _cmd_matrix(args) -> int:
     shutil.rmtree(
         chunks, ignore_errors=True
     )  # the matrix is written: its chunks are no longer needed
-    value = args.kind
-    if args.kind == "gh":  # say which value: the default changed from L∞ to L_p on 2026-12-24
-        p = args.p if args.p is not None else (2.0 if args.loss == "l2" else 1.0)
-        value = "gh L∞" if args.distance == "linf" else f"gh L_p, p = {p:g}"
+    # which value (the default changed from L∞ to L_p on 2026-12-24)
+    given_p = {} if args.p is None else {"p": args.p}
+    value, p = gj.pairwise.matrix_value(args.kind, settings["loss"], args.distance, **given_p)
+    said = "gh L∞" if value == "linf" else f"gh L_p, p = {p:g}" if value == "lp" else value
     print(
-        f"wrote {args.out} ({len(names)}×{len(names)}, {value}) and {names_path} in {time.perf_counter() - t0:.1f} s"
+        f"wrote {args.out} ({len(names)}×{len(names)}, {said}) and {names_path} in {time.perf_counter() - t0:.1f} s"
     )
     if args.plot:
         from gmds_jax.plot import _pyplot, plot_shape_space, save_figure

@@ -578,6 +578,15 @@ def _solver_settings(kind: str, loss, distance, lower_bounds: bool, options: dic
     return opts, popts, lambdas, values
 
 
+def matrix_value(kind: str = "gh", loss=None, distance=None, **options) -> tuple[str, float | None]:
+    """What ``pairwise_distances(kind=kind, loss=loss, distance=distance, **options)`` holds,
+    with its defaults: ("linf", None), ("lp", p) for kind="gh", else (kind, None)."""
+    if kind != "gh":
+        return kind, None
+    opts, _, _, values = _solver_settings(kind, loss, distance, False, options)
+    return (values[0], opts.p if values[0] == "lp" else None)
+
+
 def _prepared_infos(shapes: PreparedShapes, progress: bool, compile_ahead=None) -> list[dict]:
     """Every shape's ``info``, preparing those not stored yet under a progress bar.  When some
     are not (and their meshes are kept), all are meshed first and ``compile_ahead`` is called
