@@ -98,6 +98,12 @@ class ExportedCache:
             pool.shutdown(wait=False)  # the thread runs on; the caller does not wait
         return self._compiled[key]
 
+    def stored(self, *args, **kwargs) -> bool:
+        """Whether the program for these arguments is in memory or on disk already (a process
+        traced and compiled it before, so the compilation cache holds it too)."""
+        *_, key = self._bind(args, kwargs)
+        return key in self._calls or os.path.exists(os.path.join(folder(), key + ".bin"))
+
     def __call__(self, *args, **kwargs):
         static, leaves, treedef, key = self._bind(args, kwargs)
         warmed = self._compiled.get(key)

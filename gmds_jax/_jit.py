@@ -93,6 +93,13 @@ class _Jitted:
             return self._exported.warm(*args, **kwargs)
         return None
 
+    def stored(self, *args, **kwargs) -> bool | None:
+        """Whether the program for these arguments is kept already (``ExportedCache.stored``);
+        None without the on-disk programs."""
+        if self._exported is not None and exported_folder() is not None:
+            return self._exported.stored(*args, **kwargs)
+        return None
+
     def lower(self, *args, **kwargs):
         return self._get().lower(*args, **kwargs)
 

@@ -785,7 +785,7 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
             if width > 1:
                 stacks = {g: _replicated(s, devices) for g, s in stacks.items()}
 
-            def solve(index):
+            def solve(index, first_of_program: bool = False):
                 _, (_, _, size), rows, cols, ga, gb = jobs[index]
                 a, b = position[rows], position[cols]
                 if len(a) < size:  # padded (by repeating the last pair) to the compiled size
@@ -793,6 +793,10 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
                         np.concatenate([a, np.full(size - len(a), a[-1])]),
                         np.concatenate([b, np.full(size - len(b), b[-1])]),
                     )
+                if first_of_program:  # say on the bar why this chunk takes longer
+                    stored = getattr(_gh_chunk, "stored", lambda *_: None)
+                    known = None if width > 1 else stored(stacks[ga], stacks[gb], a, b, *solver)
+                    bar.set_postfix_str(_COMPILE_NOTES[known], refresh=True)
                 if width > 1:
                     out = _split_chunk(devices, stacks, ga, gb, a, b, lambdas, opts, popts, values)
                 else:
@@ -806,7 +810,9 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
                     if program[index] in compiled:
                         futures.append(pool.submit(solve, index))
                     else:  # the first chunk of each program runs alone: one compile
-                        finished(*solve(index))
+                        result = solve(index, first_of_program=True)
+                        bar.set_postfix_str("", refresh=False)
+                        finished(*result)
                         compiled.add(program[index])
                         return_free_memory()  # the compiler's freed heap
                 # results are written (and stored) here, in one thread
@@ -821,6 +827,15 @@ def _matrix(source, infos: list[dict], run: _Run, block_size, devices: tuple, so
     if not np.all(np.isfinite(D)):
         raise FloatingPointError("non-finite distances; check the shapes' geodesic matrices")
     return (D[..., 0], D[..., 1]) if len(values) == 2 else D[..., 0]
+
+
+#: the progress bar's note while a program's first chunk runs, by whether the program is
+#: stored already (``_Jitted.stored``; None: no programs kept on disk).
+_COMPILE_NOTES = {
+    False: "compiling the solver (once per machine, then cached)",
+    True: "loading the compiled solver",
+    None: "compiling the solver",
+}
 
 
 def _plan(sizes: np.ndarray, first, second, block_size, batch_size: int, width: int):

@@ -128,8 +128,9 @@ def test_traced_programs_are_kept_between_processes_and_rebuilt_when_damaged(tmp
     script = (
         "import sys; sys.path.insert(0, %r)\n"
         "import jax.numpy as jnp, probe_module\n"
+        "stored = probe_module.probe.stored(jnp.arange(5.0), 2.0, power=3)\n"
         "out = probe_module.probe(jnp.arange(5.0), 2.0, power=3)\n"
-        "print(len(probe_module.TRACES), float(out['sum']), out['x'].shape)\n"
+        "print(stored, len(probe_module.TRACES), float(out['sum']), out['x'].shape)\n"
     ) % str(tmp_path)
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     env = {**os.environ, "GMDS_JAX_COMPILATION_CACHE": str(tmp_path / "xla")}
@@ -140,14 +141,14 @@ def test_traced_programs_are_kept_between_processes_and_rebuilt_when_damaged(tmp
         )
         return out.stdout.split()
 
-    assert run() == ["1", "102.0", "(5,)"]  # 0³ + … + 4³ + 2, traced once
+    assert run() == ["False", "1", "102.0", "(5,)"]  # 0³ + … + 4³ + 2, traced once
     (stored,) = (tmp_path / "xla" / "gmds_jax_exported").iterdir()
     os.utime(stored, (1e9, 1e9))  # written in 2001
-    assert run() == ["0", "102.0", "(5,)"]  # loaded: not traced
+    assert run() == ["True", "0", "102.0", "(5,)"]  # stored, loaded: not traced
     assert stored.stat().st_mtime > 1.7e9  # and marked as used now, for the cache's pruning
     stored.write_bytes(stored.read_bytes()[:100])
-    assert run() == ["1", "102.0", "(5,)"]  # damaged: traced again ...
-    assert run() == ["0", "102.0", "(5,)"]  # ... and rewritten
+    assert run() == ["True", "1", "102.0", "(5,)"]  # damaged: traced again ...
+    assert run() == ["True", "0", "102.0", "(5,)"]  # ... and rewritten
 
 
 def test_cache_pruning_removes_the_oldest_entries_down_to_three_quarters(tmp_path):

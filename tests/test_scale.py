@@ -614,3 +614,34 @@ def test_an_interrupt_drops_the_queued_chunks(reference, tmp_path, monkeypatch):
         gj.pairwise_distances(in_memory, checkpoint=tmp_path / "chunks", **settings)
     # the compiling chunk, the one that came back, and at most what the two threads had started
     assert len(calls) <= 5
+
+
+@pytest.mark.parametrize("stored, note", [(False, "once per machine"), (True, "loading")])
+def test_the_bar_says_when_a_chunk_compiles(reference, monkeypatch, stored, note):
+    """While the first chunk of each program runs, the progress bar says that it compiles the
+    solver (or loads the compiled one), so that its first minute is not mistaken for the rate;
+    the note is gone once that chunk is done."""
+    _, shapes = reference
+    seen, notes = [], []
+
+    class Chunk:
+        def __call__(self, stack_a, stack_b, a, b, opts, popts, lambdas, values):
+            seen.append(bar_notes[-1] if bar_notes else "")
+            return np.ones((len(a), len(values)))
+
+        def stored(self, *args):
+            return stored
+
+    class Bar(pairwise.tqdm):
+        def set_postfix_str(self, s="", refresh=True):
+            bar_notes.append(s)
+            notes.append(s)
+            super().set_postfix_str(s, refresh)
+
+    bar_notes = []
+    monkeypatch.setattr(pairwise, "_gh_chunk", Chunk())
+    monkeypatch.setattr(pairwise, "tqdm", Bar)
+    prepared = [shapes[k] for k in range(len(shapes))]
+    gj.pairwise_distances(prepared, **{**SETTINGS, "progress": True})
+    assert len(seen) > 1 and note in seen[0] and all(s == "" for s in seen[1:])
+    assert notes[-1] == ""  # cleared
