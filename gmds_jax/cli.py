@@ -432,7 +432,9 @@ def _cmd_matrix(args) -> int:
         )
     if args.kind == "partial" and args.samplings != 1:
         raise ValueError("--samplings: only with --kind gh or cf")
-    value, _ = gj.pairwise.matrix_value(args.kind, args.loss, args.distance)  # with the defaults
+    # what the matrix holds, with pairwise_distances' defaults (checked here, said at the end)
+    value, p = gj.pairwise.matrix_value(args.kind, args.loss, args.distance)
+    p = p if args.p is None else args.p
     if args.p is not None and value != "lp":
         raise ValueError("--p is the exponent of --distance lp")
     if args.kind == "cf" and args.loss is not None:
@@ -511,9 +513,6 @@ def _cmd_matrix(args) -> int:
     shutil.rmtree(
         chunks, ignore_errors=True
     )  # the matrix is written: its chunks are no longer needed
-    # which value (the default changed from L∞ to L_p on 2026-12-24)
-    given_p = {} if args.p is None else {"p": args.p}
-    value, p = gj.pairwise.matrix_value(args.kind, settings["loss"], args.distance, **given_p)
     said = "gh L∞" if value == "linf" else f"gh L_p, p = {p:g}" if value == "lp" else value
     print(
         f"wrote {args.out} ({len(names)}×{len(names)}, {said}) and {names_path} in {time.perf_counter() - t0:.1f} s"

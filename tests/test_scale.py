@@ -622,11 +622,11 @@ def test_the_bar_says_when_a_chunk_compiles(reference, monkeypatch, stored, note
     solver (or loads the compiled one), so that its first minute is not mistaken for the rate;
     the note is gone once that chunk is done."""
     _, shapes = reference
-    seen, notes = [], []
+    seen, notes = [], []  # the note as each chunk runs; every note set
 
     class Chunk:
         def __call__(self, stack_a, stack_b, a, b, opts, popts, lambdas, values):
-            seen.append(bar_notes[-1] if bar_notes else "")
+            seen.append(notes[-1] if notes else "")
             return np.ones((len(a), len(values)))
 
         def stored(self, *args):
@@ -634,11 +634,9 @@ def test_the_bar_says_when_a_chunk_compiles(reference, monkeypatch, stored, note
 
     class Bar(pairwise.tqdm):
         def set_postfix_str(self, s="", refresh=True):
-            bar_notes.append(s)
             notes.append(s)
             super().set_postfix_str(s, refresh)
 
-    bar_notes = []
     monkeypatch.setattr(pairwise, "_gh_chunk", Chunk())
     monkeypatch.setattr(pairwise, "tqdm", Bar)
     prepared = [shapes[k] for k in range(len(shapes))]
