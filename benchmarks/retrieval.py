@@ -137,6 +137,34 @@ def ott_matrix(prepared, epsilon: float, batch: int = 64):
     return np.maximum(D, D.T)
 
 
+def save_matrix(folder, name, D):
+    """``folder``/<name as a file name>.npy, written whole or not at all."""
+    path = os.path.join(folder, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy")
+    with open(path + ".tmp", "wb") as f:
+        np.save(f, D)
+    os.replace(path + ".tmp", path)
+
+
+class Rows(list):
+    """(name, matrix, seconds) rows; each is scored on one line and saved (with ``--save``) as
+    soon as it is computed, so a long run's finished matrices survive an interruption."""
+
+    def __init__(self, labels, folder=None):
+        super().__init__()
+        self.labels, self.folder = labels, folder
+
+    def append(self, row):
+        super().append(row)
+        name, D, t = row
+        score = gj.metrics.evaluate(D, self.labels)
+        print(
+            f"  {name}: NN {score['nn']:.3f}, bull's eye {score['bulls_eye']:.3f} ({t:.0f} s)",
+            flush=True,
+        )
+        if self.folder:
+            save_matrix(self.folder, name, D)
+
+
 def timed(fn):
     t0 = time.perf_counter()
     out = fn()
@@ -176,7 +204,9 @@ def main():
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
     ap.add_argument(
-        "--save", metavar="DIR", help="also write each matrix (and the labels) there as .npy"
+        "--save",
+        metavar="DIR",
+        help="also write each matrix (and the labels) there as .npy, each as soon as it is computed",
     )
     args = ap.parse_args()
 
@@ -197,7 +227,10 @@ def main():
         f"load + geodesics {t_load:.1f} s; n_vertices={args.n_vertices}, n_samples={args.n_samples}"
     )
 
-    rows = []
+    if args.save:
+        os.makedirs(args.save, exist_ok=True)
+        np.save(os.path.join(args.save, "labels.npy"), labels)
+    rows = Rows(labels, args.save)
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
     (D_gh, L_gh), t = timed(
         lambda: gj.pairwise_distances(shapes, kind="gh", distance="linf", lower_bounds=True, **run)
@@ -254,16 +287,7 @@ def main():
 
     K = len(shapes)
     if args.save:
-        os.makedirs(args.save, exist_ok=True)
-        np.save(os.path.join(args.save, "labels.npy"), labels)
-        np.save(os.path.join(args.save, "gh_lower_bounds.npy"), L_gh)
-        for name, D, _ in rows:
-            np.save(
-                os.path.join(
-                    args.save, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy"
-                ),
-                D,
-            )
+        save_matrix(args.save, "gh_lower_bounds", L_gh)
     print()
     print("| method | NN accuracy | bull's eye | mAP | seconds (incl. compile) | per pair |")
     print("|---|---|---|---|---|---|")
