@@ -138,7 +138,7 @@ def ott_matrix(prepared, epsilon: float, batch: int = 64):
 
 
 def save_matrix(folder, name, D):
-    """``folder``/<name as a file name>.npy, written whole or not at all."""
+    """``D`` (any array) as ``folder``/<name as a file name>.npy, written whole or not at all."""
     path = os.path.join(folder, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy")
     with open(path + ".tmp", "wb") as f:
         np.save(f, D)
@@ -229,7 +229,7 @@ def main():
 
     if args.save:
         os.makedirs(args.save, exist_ok=True)
-        np.save(os.path.join(args.save, "labels.npy"), labels)
+        save_matrix(args.save, "labels", labels)
     rows = Rows(labels, args.save)
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
     (D_gh, L_gh), t = timed(
