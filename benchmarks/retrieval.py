@@ -3,6 +3,7 @@ forms vs POT exact GW vs OTT-JAX entropic GW, with GH's certified lower bounds.
 
     python benchmarks/retrieval.py --data DIR [--classes N] [--per-class M] [--n-vertices 600] [--n-samples 50]
         [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--samplings K] [--no-pot] [--no-ott]
+        [--save DIR [--resume]]
 
 Labels come from file names ``<prefix><class>_<index>.<ext>`` (Tari-1000 ``obj12_3.pgm.png.png``,
 Kimia-99 ``trainimage4_7.png``), failing that from the image's subfolder, and failing that by
@@ -19,12 +20,16 @@ GH rows: the L∞ distance (with ``lower_bounds=True``: the median certified gap
 measure-weighted L_p mean distortion of L_p-optimal maps).  Scores (``gj.metrics.evaluate``):
 nearest-neighbour accuracy, bull's eye (2 × class size), mean average precision.  Seconds are
 wall time of each matrix (GMDS/CF/OTT include compile; loading and geodesics are shared and
-reported separately).
+reported separately).  ``--save DIR`` writes every matrix (each sampling's too) as soon as it is
+computed, and ``--resume`` continues a stopped run from DIR: a run of many samplings on a large
+set (hours) can be split over several processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import json
 import os
 import re
 import time
@@ -34,7 +39,7 @@ from collections import defaultdict
 import numpy as np
 
 import gmds_jax as gj
-from gmds_jax.pairwise import prepare_shapes
+from gmds_jax.pairwise import prepare_shapes, prepared_samples
 
 IMAGE_EXT = (".png", ".pgm", ".gif", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".ppm", ".pbm")
 NAME = re.compile(r"^(?P<prefix>[A-Za-z]*?)[-_]?(?P<cls>\d+)[-_](?P<idx>\d+)")
@@ -137,32 +142,85 @@ def ott_matrix(prepared, epsilon: float, batch: int = 64):
     return np.maximum(D, D.T)
 
 
-def save_matrix(folder, name, D):
-    """``D`` (any array) as ``folder``/<name as a file name>.npy, written whole or not at all."""
-    path = os.path.join(folder, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy")
+def file_name(name):
+    """The .npy file name of a matrix called ``name`` (row names are the keys)."""
+    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npy"
+
+
+def _write_whole(path, write):
+    """``write(file)`` to ``path`` through a temporary file: the file is whole or absent."""
     with open(path + ".tmp", "wb") as f:
-        np.save(f, D)
+        write(f)
     os.replace(path + ".tmp", path)
 
 
-class Rows(list):
-    """(name, matrix, seconds) rows; each is scored on one line and saved (with ``--save``) as
-    soon as it is computed, so a long run's finished matrices survive an interruption."""
+def save_matrix(folder, name, D):
+    """``D`` (any array) as ``folder``/<name as a file name>.npy, written whole or not at all."""
+    _write_whole(os.path.join(folder, file_name(name)), lambda f: np.save(f, D))
 
-    def __init__(self, labels, folder=None):
-        super().__init__()
-        self.labels, self.folder = labels, folder
 
-    def append(self, row):
-        super().append(row)
-        name, D, t = row
-        score = gj.metrics.evaluate(D, self.labels)
-        print(
-            f"  {name}: NN {score['nn']:.3f}, bull's eye {score['bulls_eye']:.3f} ({t:.0f} s)",
-            flush=True,
-        )
+class Saved:
+    """The matrices of a run, kept in ``--save`` DIR as they are computed (each whole or not
+    at all, its seconds in ``seconds.json``); with ``--resume`` a matrix already there, from a
+    run with the same settings and shapes (``settings.json``), is read instead of computed.  A
+    run of many samplings can so be stopped and continued, in another process or session."""
+
+    def __init__(self, folder, settings, resume):
+        self.folder, self.resume, self.seconds = folder, resume, {}
+        if not folder:
+            if resume:
+                raise SystemExit("--resume needs --save DIR (the folder to continue)")
+            return
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, "settings.json")
+        if resume and os.path.exists(path):
+            with open(path) as f:
+                before = json.load(f)
+            if before != settings:
+                changed = sorted(k for k in settings if before.get(k) != settings[k])
+                raise SystemExit(
+                    f"--resume: {folder} holds a run with other settings ({', '.join(changed)}); "
+                    "save this run elsewhere"
+                )
+            seconds = os.path.join(folder, "seconds.json")
+            if os.path.exists(seconds):
+                with open(seconds) as f:
+                    self.seconds = json.load(f)
+        self._write_json("settings.json", settings)
+
+    def _write_json(self, name, value):
+        text = json.dumps(value, indent=1).encode()
+        _write_whole(os.path.join(self.folder, name), lambda f: f.write(text))
+
+    def put(self, name, D, seconds):
         if self.folder:
             save_matrix(self.folder, name, D)
+            self.seconds[name] = seconds
+            self._write_json("seconds.json", self.seconds)
+
+    def get(self, name, compute, needs=()):
+        """(matrix, seconds): ``compute()``'s, timed and saved; or, resuming, the saved ones
+        (when the matrices named in ``needs``, saved with it, are there too)."""
+        if self.resume and all(self.has(n) for n in (name, *needs)):
+            return self.read(name), self.seconds[name]
+        D, t = timed(compute)
+        self.put(name, D, t)
+        return D, t
+
+    def has(self, name):
+        return name in self.seconds and os.path.exists(os.path.join(self.folder, file_name(name)))
+
+    def read(self, name):
+        return np.load(os.path.join(self.folder, file_name(name)))
+
+
+def report(name, D, seconds, labels):
+    """One progress line: the matrix's scores as soon as it is computed (or read)."""
+    score = gj.metrics.evaluate(D, labels)
+    print(
+        f"  {name}: NN {score['nn']:.3f}, bull's eye {score['bulls_eye']:.3f} ({seconds:.0f} s)",
+        flush=True,
+    )
 
 
 def timed(fn):
@@ -198,25 +256,39 @@ def main():
     ap.add_argument(
         "--samplings", type=int, default=1,
         help="also rows with the least value over this many intrinsic samplings "
-        "(pairwise_distances(samplings=K)) for GH L∞, each --lp and canonical forms, and for POT and "
-        "OTT on the same K sample sets (the least of their values)",
+        "(as pairwise_distances(samplings=K): sampling k's matrix from "
+        "prepare_shapes(..., sampling=k), k = 0 being the one-sampling row's) for GH L∞, each "
+        "--lp and canonical forms, and for POT and OTT on the same K sample sets",
     )  # fmt: skip
+    ap.add_argument(
+        "--no-linf-samplings",
+        action="store_true",
+        help="with --samplings: no least-of-K row for GH L∞ (K more L∞ matrices)",
+    )
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
     ap.add_argument(
         "--save",
         metavar="DIR",
-        help="also write each matrix (and the labels) there as .npy, each as soon as it is computed",
+        help="also write each matrix (each sampling's too, and the labels) there as .npy, each "
+        "as soon as it is computed",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --save DIR: read the matrices a stopped run of the same settings left there "
+        "instead of computing them again (their seconds from DIR/seconds.json)",
     )
     args = ap.parse_args()
 
     items = list_images(args.data, args.classes, args.per_class)
-    shapes, labels = [], []
+    shapes, labels, files = [], [], []
     t0 = time.perf_counter()
     for p, lab in items:
         try:
             shapes.append(gj.load_shape(p, n_vertices=args.n_vertices))
             labels.append(lab)
+            files.append(os.path.relpath(p, args.data))
         except Exception as e:  # noqa: BLE001
             warnings.warn(f"skipping {p}: {type(e).__name__}: {e}")
     t_load = time.perf_counter() - t0
@@ -227,67 +299,80 @@ def main():
         f"load + geodesics {t_load:.1f} s; n_vertices={args.n_vertices}, n_samples={args.n_samples}"
     )
 
+    settings = dict(
+        data=os.path.abspath(args.data), files=files, n_vertices=args.n_vertices,
+        n_samples=args.n_samples, batch_size=args.batch_size, gmds_jax=gj.__version__,
+    )  # fmt: skip
+    saved = Saved(args.save, settings, args.resume)
     if args.save:
-        os.makedirs(args.save, exist_ok=True)
         save_matrix(args.save, "labels", labels)
-    rows = Rows(labels, args.save)
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
-    (D_gh, L_gh), t = timed(
-        lambda: gj.pairwise_distances(shapes, kind="gh", distance="linf", lower_bounds=True, **run)
-    )
-    rows.append(("GMDS GH L∞ (gmds_jax)", D_gh, t))
+    prepared = {}  # sampling k → the peers' unit-area sample sets, while sampling k is solved
+
+    def sample_sets(k):
+        if k not in prepared:
+            prepared[k] = prepare_shapes(shapes, args.n_samples, "area", sampling=k)
+        return prepared[k]
+
+    def gmds(k, **how):  # a gmds_jax matrix on sampling k, prepared as samplings=K prepares it
+        n = prepared_samples(how["kind"], args.n_samples)
+        source = (prepare_shapes([x], n, "area", sampling=k)[0] for x in shapes) if k else shapes
+        return gj.pairwise_distances(source, **how, **run)
+
+    bounds = {}
+
+    def linf(k):  # sampling 0 with the bounds, saved before their matrix (which then has them)
+        if k:
+            return gmds(k, kind="gh", distance="linf")
+        D, bounds["L"] = gmds(0, kind="gh", distance="linf", lower_bounds=True)
+        saved.put("gh_lower_bounds", bounds["L"], 0.0)
+        return D
+
+    def cf(k):
+        return gmds(k, kind="cf")
+
+    # (row name, name of its least-of-K row, sampling k → matrix)
+    methods = [("GMDS GH L∞ (gmds_jax)", "GMDS GH L∞", linf)]
     for p in args.lp:
-        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **run))
-        rows.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", D, t))
-    if args.samplings > 1:
-        many = dict(run, samplings=args.samplings)
-        D, t = timed(lambda: gj.pairwise_distances(shapes, kind="gh", distance="linf", **many))
-        rows.append((f"GMDS GH L∞, least of {args.samplings} samplings (gmds_jax)", D, t))
-        for p in args.lp:
-            D, t = timed(
-                lambda: gj.pairwise_distances(shapes, kind="gh", distance="lp", p=p, **many)
-            )
-            rows.append((f"GMDS GH L_p, p = {p:g}, least of {args.samplings} samplings", D, t))
-    D_cf, t = timed(
-        lambda: gj.pairwise_distances(shapes, kind="cf", n_samples=args.n_samples, progress=False)
-    )
-    rows.append(("canonical forms (gmds_jax)", D_cf, t))
-    if args.samplings > 1:
-        D, t = timed(
-            lambda: gj.pairwise_distances(
-                shapes,
-                kind="cf",
-                n_samples=args.n_samples,
-                samplings=args.samplings,
-                progress=False,
-            )
-        )
-        rows.append((f"canonical forms, least of {args.samplings} samplings", D, t))
-    prepared, t_prep = timed(lambda: prepare_shapes(shapes, args.n_samples, "area"))
-    D_gw = None
+        lp = functools.partial(gmds, kind="gh", distance="lp", p=p)
+        methods.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", f"GMDS GH L_p, p = {p:g}", lp))
+    methods.append(("canonical forms (gmds_jax)", "canonical forms", cf))
     if not args.no_pot:
-        D_gw, t = timed(lambda: gw_matrix(prepared))
-        rows.append(("POT exact GW (square loss)", D_gw, t + t_prep))
-    if not args.no_ott:
-        for eps in args.ott_eps:
-            D, t = timed(lambda: ott_matrix(prepared, eps))
-            rows.append((f"OTT-JAX entropic GW, ε = {eps:g} (relative)", D, t + t_prep))
-    if args.samplings > 1:  # the peers on the same K sample sets, the least value kept
-        sets = [prepared] + [
-            prepare_shapes(shapes, args.n_samples, "area", sampling=k)
-            for k in range(1, args.samplings)
-        ]
-        if not args.no_pot:
-            D, t = timed(lambda: np.min([gw_matrix(s) for s in sets], axis=0))
-            rows.append((f"POT exact GW, least of {args.samplings} samplings", D, t))
-        if not args.no_ott:
-            for eps in args.ott_eps:
-                D, t = timed(lambda: np.min([ott_matrix(s, eps) for s in sets], axis=0))
-                rows.append((f"OTT-JAX, ε = {eps:g}, least of {args.samplings} samplings", D, t))
+        pot = lambda k: gw_matrix(sample_sets(k))  # noqa: E731
+        methods.append(("POT exact GW (square loss)", "POT exact GW", pot))
+    for eps in [] if args.no_ott else args.ott_eps:
+        ott = lambda k, eps=eps: ott_matrix(sample_sets(k), eps)  # noqa: E731
+        methods.append(
+            (f"OTT-JAX entropic GW, ε = {eps:g} (relative)", f"OTT-JAX, ε = {eps:g}", ott)
+        )
+    # Sampling by sampling (each sampling's sample sets held only while it is solved, and their
+    # preparation counted in the first matrix that needs them), every matrix saved as it is
+    # computed; the least of the K per pair at the end (the matrix of the library's
+    # samplings=K: tests/test_samplings.py).
+    each = {name: [] for name, *_ in methods}
+    for k in range(args.samplings):
+        for name, _, matrix in methods:
+            if k and args.no_linf_samplings and matrix is linf:
+                continue
+            key = name if k == 0 else f"{name}, sampling {k}"
+            needs = ("gh_lower_bounds",) if key == "GMDS GH L∞ (gmds_jax)" else ()
+            each[name].append(saved.get(key, lambda: matrix(k), needs))
+            report(key, *each[name][-1], labels)
+        prepared.pop(k, None)
+    rows = []
+    for name, least_name, _ in methods:
+        rows.append((name, *each[name][0]))
+        if len(each[name]) > 1:
+            least = np.min([D for D, _ in each[name]], axis=0)
+            seconds = sum(t for _, t in each[name])
+            row = (f"{least_name}, least of {len(each[name])} samplings", least, seconds)
+            saved.put(*row)
+            rows.append(row)
+    D_gh = each["GMDS GH L∞ (gmds_jax)"][0][0]
+    L_gh = bounds["L"] if "L" in bounds else saved.read("gh_lower_bounds")
+    D_gw = each["POT exact GW (square loss)"][0][0] if not args.no_pot else None
 
     K = len(shapes)
-    if args.save:
-        save_matrix(args.save, "gh_lower_bounds", L_gh)
     print()
     print("| method | NN accuracy | bull's eye | mAP | seconds (incl. compile) | per pair |")
     print("|---|---|---|---|---|---|")
