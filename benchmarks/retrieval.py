@@ -307,16 +307,17 @@ def main():
     if args.save:
         save_matrix(args.save, "labels", labels)
     run = dict(n_samples=args.n_samples, batch_size=args.batch_size, progress=False)
-    prepared = {}  # sampling k → the peers' unit-area sample sets, while sampling k is solved
+    prepared = {}  # (sampling k, samples) → unit-area sample sets, while sampling k is solved
 
-    def sample_sets(k):
-        if k not in prepared:
-            prepared[k] = prepare_shapes(shapes, args.n_samples, "area", sampling=k)
-        return prepared[k]
+    def sample_sets(k, n=args.n_samples):
+        if (k, n) not in prepared:
+            prepared[k, n] = prepare_shapes(shapes, n, "area", sampling=k)
+        return prepared[k, n]
 
-    def gmds(k, **how):  # a gmds_jax matrix on sampling k, prepared as samplings=K prepares it
-        n = prepared_samples(how["kind"], args.n_samples)
-        source = (prepare_shapes([x], n, "area", sampling=k)[0] for x in shapes) if k else shapes
+    def gmds(
+        k, **how
+    ):  # sampling k's matrix, on the sets samplings=K would prepare (k = 0: inside)
+        source = sample_sets(k, prepared_samples(how["kind"], args.n_samples)) if k else shapes
         return gj.pairwise_distances(source, **how, **run)
 
     bounds = {}
@@ -328,39 +329,42 @@ def main():
         saved.put("gh_lower_bounds", bounds["L"], 0.0)
         return D
 
-    def cf(k):
-        return gmds(k, kind="cf")
-
-    # (row name, name of its least-of-K row, sampling k → matrix)
-    methods = [("GMDS GH L∞ (gmds_jax)", "GMDS GH L∞", linf)]
+    # Each method: its row's name, its least-of-K row's, sampling k → matrix, how many samplings,
+    # and what its sampling-0 matrix is saved with (resumed only when that is there too).
+    linf_row, pot_row = "GMDS GH L∞ (gmds_jax)", "POT exact GW (square loss)"
+    many = args.samplings
+    methods = [
+        (linf_row, "GMDS GH L∞", linf, 1 if args.no_linf_samplings else many, ("gh_lower_bounds",))
+    ]
     for p in args.lp:
         lp = functools.partial(gmds, kind="gh", distance="lp", p=p)
-        methods.append((f"GMDS GH L_p, p = {p:g} (gmds_jax)", f"GMDS GH L_p, p = {p:g}", lp))
-    methods.append(("canonical forms (gmds_jax)", "canonical forms", cf))
+        methods.append(
+            (f"GMDS GH L_p, p = {p:g} (gmds_jax)", f"GMDS GH L_p, p = {p:g}", lp, many, ())
+        )
+    cf = functools.partial(gmds, kind="cf")
+    methods.append(("canonical forms (gmds_jax)", "canonical forms", cf, many, ()))
     if not args.no_pot:
         pot = lambda k: gw_matrix(sample_sets(k))  # noqa: E731
-        methods.append(("POT exact GW (square loss)", "POT exact GW", pot))
+        methods.append((pot_row, "POT exact GW", pot, many, ()))
     for eps in [] if args.no_ott else args.ott_eps:
         ott = lambda k, eps=eps: ott_matrix(sample_sets(k), eps)  # noqa: E731
-        methods.append(
-            (f"OTT-JAX entropic GW, ε = {eps:g} (relative)", f"OTT-JAX, ε = {eps:g}", ott)
-        )
+        name = f"OTT-JAX entropic GW, ε = {eps:g} (relative)"
+        methods.append((name, f"OTT-JAX, ε = {eps:g}", ott, many, ()))
     # Sampling by sampling (each sampling's sample sets held only while it is solved, and their
     # preparation counted in the first matrix that needs them), every matrix saved as it is
     # computed; the least of the K per pair at the end (the matrix of the library's
     # samplings=K: tests/test_samplings.py).
     each = {name: [] for name, *_ in methods}
-    for k in range(args.samplings):
-        for name, _, matrix in methods:
-            if k and args.no_linf_samplings and matrix is linf:
-                continue
-            key = name if k == 0 else f"{name}, sampling {k}"
-            needs = ("gh_lower_bounds",) if key == "GMDS GH L∞ (gmds_jax)" else ()
-            each[name].append(saved.get(key, lambda: matrix(k), needs))
-            report(key, *each[name][-1], labels)
-        prepared.pop(k, None)
+    for k in range(many):
+        for name, _, matrix, samplings, saved_with in methods:
+            if k < samplings:
+                key = name if k == 0 else f"{name}, sampling {k}"
+                each[name].append(saved.get(key, lambda: matrix(k), () if k else saved_with))
+                report(key, *each[name][-1], labels)
+        for key in [key for key in prepared if key[0] == k]:
+            del prepared[key]
     rows = []
-    for name, least_name, _ in methods:
+    for name, least_name, *_ in methods:
         rows.append((name, *each[name][0]))
         if len(each[name]) > 1:
             least = np.min([D for D, _ in each[name]], axis=0)
@@ -368,9 +372,9 @@ def main():
             row = (f"{least_name}, least of {len(each[name])} samplings", least, seconds)
             saved.put(*row)
             rows.append(row)
-    D_gh = each["GMDS GH L∞ (gmds_jax)"][0][0]
+    D_gh = each[linf_row][0][0]
     L_gh = bounds["L"] if "L" in bounds else saved.read("gh_lower_bounds")
-    D_gw = each["POT exact GW (square loss)"][0][0] if not args.no_pot else None
+    D_gw = each[pot_row][0][0] if pot_row in each else None
 
     K = len(shapes)
     print()
