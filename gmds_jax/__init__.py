@@ -38,7 +38,7 @@ from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
 from .store import PreparedShapes
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: the folder of JAX's persistent compilation cache (``gmds_jax._cache``), or None when off.
 COMPILATION_CACHE = configure_compilation_cache()

@@ -472,12 +472,12 @@ def pairwise_distances(
         and may lie below L.
       samplings: kind="gh" or "cf": solve every pair on this many intrinsic farthest-point
         samplings of the shapes (``gmds_jax.sampled(..., sampling=k)``, k = 0, 1, ...: the
-        sequence started from the k-th sample of the default one) and keep the least value (and
-        the lower bound of that sampling): samplings × the time; better retrieval (README).  The
-        shapes are then read once into a list and prepared again for each sampling, held or
-        spilled to disk as a one-sampling matrix would hold them (``PreparedShapes``: prepared
-        once per sampling through the cache); ``Sampled`` inputs have fixed samples and are
-        refused.
+        sequence started from the k-th vertex the default one leaves out, so each is another
+        set) and keep the least value (and the lower bound of that sampling): samplings × the
+        time; better retrieval (README).  The shapes are then read once into a list and
+        prepared again for each sampling, held or spilled to disk as a one-sampling matrix
+        would hold them (``PreparedShapes``: prepared once per sampling through the cache);
+        ``Sampled`` inputs have fixed samples and are refused.
       loss, **options: as in ``gromov_hausdorff`` (``p`` included); for "partial" also
         ``lambdas``, ``alternations`` and ``crispness`` as in ``partial_similarity``.
     """
@@ -631,6 +631,19 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
         def sampling(k):  # prepared as read, so held or spilled as one sampling's matrix needs
             return (prepare_shapes([x], n_samples, normalize, sampling=k)[0] for x in shapes)
 
+    # Sampling k starts from the k-th vertex sampling 0 leaves out (``sampled``): checked for
+    # every shape now, not when the last sampling is prepared after the others were solved.
+    if isinstance(shapes, PreparedShapes):
+        vertices = [shapes.mesh_sizes(i)[0] for i in range(len(shapes))]
+    else:
+        vertices = [x.n_vertices for x in shapes]
+    small = [i for i, v in enumerate(vertices) if n_samples + samplings - 1 > v]
+    if small:
+        raise ValueError(
+            f"samplings={samplings} with n_samples={n_samples} needs n_samples + samplings - 1 "
+            f"mesh vertices per shape; shape {small[0]} has {vertices[small[0]]} "
+            f"({len(small)} shape(s) too small): load them with more vertices"
+        )
     least = None
     for k in range(samplings):
         if settings["progress"]:  # (each sampling's matrix has its own bar)

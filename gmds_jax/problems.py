@@ -206,9 +206,10 @@ def sampled(
 
     The first sample is the vertex of largest eccentricity (an intrinsic choice, so the
     sampling moves with the shape under rigid motions and bendings).  ``sampling`` = k > 0
-    starts the farthest-point sequence from sample k of that sampling instead: another
-    intrinsic sampling of the same shape (``pairwise_distances(samplings=...)`` takes the
-    least distance over several).  ``scale`` multiplies all lengths (e.g. 1/sqrt(area) for
+    starts the farthest-point sequence instead from the k-th vertex that sampling 0 leaves
+    out (the vertex its sequence would pick at position ``n_samples + k - 1``): another
+    intrinsic sampling of the same shape, never sampling 0's set
+    (``pairwise_distances(samplings=...)`` takes the least distance over several).  ``scale`` multiplies all lengths (e.g. 1/sqrt(area) for
     unit-area shapes).  Everything here runs in numpy: a folder of shapes of many sizes
     compiles nothing.
     """
@@ -229,7 +230,15 @@ def sampled(
     sampling = check_sampling(sampling, n_samples)
     first = int(np.argmax(np.max(D, axis=1)))
     if sampling:
-        first = int(_farthest_points(D, sampling + 1, first)[sampling])
+        # Not one of sampling 0's own samples: from sample 1 (the farthest vertex from
+        # sample 0) the farthest vertex is sample 0 again, so that sampling is sampling 0's
+        # set on every shape, and later samples give it back on many.
+        if n_samples + sampling > V:
+            raise ValueError(
+                f"sampling={sampling} with n_samples={n_samples} needs n_samples + sampling <= "
+                f"the shape's {V} mesh vertices; load it with more vertices"
+            )
+        first = int(_farthest_points(D, n_samples + sampling, first)[-1])
     samples = _farthest_points(D, int(n_samples), first)
     cells = np.argmin(D[samples], axis=0)  # Voronoi cells (``voronoi_areas``)
     mu = np.bincount(cells, weights=areas, minlength=len(samples))

@@ -12,20 +12,31 @@ from gmds_jax.pairwise import CF_SAMPLES, prepare_shapes
 N = 12
 
 
-def test_sampling_k_starts_from_the_kth_sample_of_the_default_one(small_shapes):
+def test_sampling_k_starts_from_the_kth_vertex_the_default_one_leaves_out(small_shapes):
     for shape in small_shapes:
+        D = np.asarray(shape.geodesics)
         default = np.asarray(gj.sampled(shape, N).samples)
-        for k in (1, 3, N - 1):
+        longer = np.asarray(gj.sampled(shape, N + N - 1).samples)  # sampling 0, continued
+        assert np.array_equal(longer[:N], default)
+        sets = [frozenset(default.tolist())]
+        for k in range(1, N):
             other = np.asarray(gj.sampled(shape, N, sampling=k).samples)
-            assert other[0] == default[k] and len(set(other.tolist())) == N
+            assert other[0] == longer[N + k - 1] and len(set(other.tolist())) == N
             # farthest-point order: each sample is the farthest from the ones before it
-            D = np.asarray(shape.geodesics)
             for j in range(2, N):
                 nearest = D[other[:j]].min(axis=0)
                 assert nearest[other[j]] == pytest.approx(nearest.max())
+            sets.append(frozenset(other.tolist()))
+        # every sampling is another set of samples (starting from one of sampling 0's own
+        # samples gave sampling 0's set back, for sampling 1 on every shape)
+        assert len(set(sets)) == N
     for bad in (-1, N, 1.5, True):
         with pytest.raises(ValueError, match="sampling"):
             gj.sampled(small_shapes[0], N, sampling=bad)
+    V = small_shapes[0].n_vertices
+    gj.sampled(small_shapes[0], V - 1, sampling=1)  # the one vertex left out
+    with pytest.raises(ValueError, match="n_samples \\+ sampling"):
+        gj.sampled(small_shapes[0], V - 1, sampling=2)
 
 
 def test_matrix_keeps_the_least_value_over_the_samplings(small_shapes):
@@ -116,6 +127,42 @@ def test_bad_samplings_are_refused_before_any_work(small_shapes):
         gj.pairwise_distances(prepare_shapes(shapes, N), n_samples=N, samplings=2, progress=False)
     with pytest.raises(ValueError, match="samplings"):
         gj.pairwise_distances(shapes, n_samples=N, samplings=0, progress=False)
+
+
+def test_samplings_beyond_a_shapes_vertices_are_refused_before_any_solve(
+    small_shapes, tmp_path, monkeypatch
+):
+    """Sampling k starts from the k-th vertex sampling 0 leaves out, so K samplings of n
+    samples need n + K - 1 vertices: a too small shape is named before sampling 0 is solved."""
+    from PIL import Image
+
+    from gmds_jax import pairwise
+
+    from .conftest import small_mask
+
+    solved = []
+
+    def solve(*args, **kwargs):
+        solved.append(1)
+        return np.zeros((2, 2))
+
+    monkeypatch.setattr(pairwise, "pairwise_distances", solve)
+    V = min(x.n_vertices for x in small_shapes[:2])
+    n = V - 2  # room for samplings 0, 1 and 2, not 3
+    paths = []
+    for k in range(2):
+        paths.append(tmp_path / f"s{k}.png")
+        Image.fromarray(np.where(small_mask(k), 0, 255).astype(np.uint8)).save(paths[-1])
+    folder = gj.PreparedShapes(paths, n_samples=n, cache=False, n_vertices=300)
+    assert min(folder.mesh_sizes(k)[0] for k in range(2)) == V
+    for shapes in (small_shapes[:2], folder):
+        with pytest.raises(ValueError, match="n_samples \\+ samplings - 1 mesh vertices"):
+            gj.pairwise_distances(shapes, n_samples=n, samplings=4, progress=False)
+        assert not solved
+        gj.pairwise_distances(shapes, n_samples=n, samplings=3, progress=False)
+        assert len(solved) == 3
+        solved.clear()
+    folder.close()
 
 
 def test_matrix_command_with_samplings(tmp_path, capsys):
