@@ -209,9 +209,9 @@ def sampled(
     starts the farthest-point sequence instead from the k-th vertex that sampling 0 leaves
     out (the vertex its sequence would pick at position ``n_samples + k - 1``): another
     intrinsic sampling of the same shape, never sampling 0's set
-    (``pairwise_distances(samplings=...)`` takes the least distance over several).  ``scale`` multiplies all lengths (e.g. 1/sqrt(area) for
-    unit-area shapes).  Everything here runs in numpy: a folder of shapes of many sizes
-    compiles nothing.
+    (``pairwise_distances(samplings=...)`` takes the least distance over several).
+    ``scale`` multiplies all lengths (e.g. 1/sqrt(area) for unit-area shapes).  Everything
+    here runs in numpy: a folder of shapes of many sizes compiles nothing.
     """
     V = shape.n_vertices
     n_samples = positive_int(n_samples, "n_samples", 3)
