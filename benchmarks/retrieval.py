@@ -314,9 +314,8 @@ def main():
             prepared[k, n] = prepare_shapes(shapes, n, "area", sampling=k)
         return prepared[k, n]
 
-    def gmds(
-        k, **how
-    ):  # sampling k's matrix, on the sets samplings=K would prepare (k = 0: inside)
+    def gmds(k, **how):
+        """Sampling k's matrix, on the sets samplings=K prepares (k = 0: prepared inside)."""
         source = sample_sets(k, prepared_samples(how["kind"], args.n_samples)) if k else shapes
         return gj.pairwise_distances(source, **how, **run)
 

@@ -39,7 +39,15 @@ from .distances import (
 )
 from .geometry.mesh import Shape
 from .objective import correspondence_tables, mean_distortion
-from .problems import Sampled, bucket_size, select, stack_loaded, stack_padded, stacked_struct
+from .problems import (
+    Sampled,
+    bucket_size,
+    select,
+    stack_loaded,
+    stack_padded,
+    stacked_struct,
+    vertices_needed,
+)
 from .solvers.bounds import gh_lower_bound
 from .solvers.gh import GMDSOptions, solve_gh
 from .solvers.mds import rigid_hausdorff
@@ -631,13 +639,13 @@ def _least_over_samplings(shapes, samplings: int, checkpoint, **settings):
         def sampling(k):  # prepared as read, so held or spilled as one sampling's matrix needs
             return (prepare_shapes([x], n_samples, normalize, sampling=k)[0] for x in shapes)
 
-    # Sampling k starts from the k-th vertex sampling 0 leaves out (``sampled``): checked for
-    # every shape now, not when the last sampling is prepared after the others were solved.
+    # Checked for every shape now, not when the last sampling is prepared after the others
+    # were solved.
     if isinstance(shapes, PreparedShapes):
         vertices = [shapes.mesh_sizes(i)[0] for i in range(len(shapes))]
     else:
         vertices = [x.n_vertices for x in shapes]
-    small = [i for i, v in enumerate(vertices) if n_samples + samplings - 1 > v]
+    small = [i for i, v in enumerate(vertices) if vertices_needed(n_samples, samplings - 1) > v]
     if small:
         raise ValueError(
             f"samplings={samplings} with n_samples={n_samples} needs n_samples + samplings - 1 "

@@ -191,6 +191,13 @@ def check_distance_matrix(D: np.ndarray, V: int | None, what: str) -> None:
         raise ValueError(f"{what} has a non-zero diagonal (the distance of a point to itself is 0)")
 
 
+def vertices_needed(n_samples: int, sampling: int) -> int:
+    """Mesh vertices that farthest-point ``sampling`` k of ``n_samples`` samples needs
+    (``sampled``: sampling k ≥ 1 starts at position n_samples + k - 1 of sampling 0's
+    sequence)."""
+    return n_samples + sampling
+
+
 def check_sampling(sampling, n_samples: int) -> int:
     """``sampling`` as an int in [0, n_samples), or ``ValueError`` naming it."""
     sampling = positive_int(sampling, "sampling", 0)
@@ -233,7 +240,7 @@ def sampled(
         # Not one of sampling 0's own samples: from sample 1 (the farthest vertex from
         # sample 0) the farthest vertex is sample 0 again, so that sampling is sampling 0's
         # set on every shape, and later samples give it back on many.
-        if n_samples + sampling > V:
+        if vertices_needed(n_samples, sampling) > V:
             raise ValueError(
                 f"sampling={sampling} with n_samples={n_samples} needs n_samples + sampling <= "
                 f"the shape's {V} mesh vertices; load it with more vertices"
