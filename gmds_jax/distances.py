@@ -26,7 +26,14 @@ from ._jit import jit
 from .geometry.mesh import Shape
 from .losses import Loss, check_loss
 from .objective import correspondence_tables, distortions, mean_distortion
-from .problems import Sampled, bucket_size, check_distance_matrix, pad_sampled, sampled
+from .problems import (
+    PAIR_FAN_WIDTH,
+    Sampled,
+    check_distance_matrix,
+    pad_sampled,
+    padded_sizes,
+    sampled,
+)
 from .solvers.bounds import GRID
 from .solvers.bounds import gh_lower_bound as _gh_lower_bound
 from .solvers.embedding import MeshPoints, points_xy
@@ -51,10 +58,6 @@ __all__ = [
 
 #: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
 DEFAULT_LAMBDAS = tuple(np.round(np.linspace(0.0, 0.4, 9), 3))
-
-VERTEX_BUCKET = 64
-FACE_BUCKET = 128
-FAN_BUCKET = 2
 
 
 class _PairMaps(eqx.Module):
@@ -194,13 +197,14 @@ def prepared_shape(x, n_samples: int, scale: float | None = None, sampling: int 
 
 
 def _bucketed(*xs: Sampled) -> list[Sampled]:
-    """The shapes padded to common bucketed sizes (the largest of each size, rounded up), so
-    that pairs of similar sizes share one compiled program: one per size bucket, not one per
-    pair of buckets."""
-    sizes = (
-        bucket_size(max(x.vertices.shape[0] for x in xs), VERTEX_BUCKET),
-        bucket_size(max(x.faces.shape[0] for x in xs), FACE_BUCKET),
-        bucket_size(max(x.fan.shape[1] for x in xs), FAN_BUCKET),
+    """The shapes padded to common bucketed sizes (``padded_sizes``: the largest of each size,
+    rounded up), so that pairs of similar sizes share one compiled program: one per vertex
+    bucket, not one per pair of buckets or per face count and fan width."""
+    sizes = padded_sizes(
+        max(x.vertices.shape[0] for x in xs),
+        max(x.faces.shape[0] for x in xs),
+        max(x.fan.shape[1] for x in xs),
+        PAIR_FAN_WIDTH,
     )
     return [pad_sampled(x, *sizes) for x in xs]
 

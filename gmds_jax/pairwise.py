@@ -26,9 +26,6 @@ from ._jit import jit
 from ._memory import return_free_memory
 from .distances import (
     DEFAULT_LAMBDAS,
-    FACE_BUCKET,
-    FAN_BUCKET,
-    VERTEX_BUCKET,
     canonical_form,
     check_dtypes,
     check_lambdas,
@@ -40,8 +37,10 @@ from .distances import (
 from .geometry.mesh import Shape
 from .objective import correspondence_tables, mean_distortion
 from .problems import (
+    VERTEX_BUCKET,
     Sampled,
     bucket_size,
+    padded_sizes,
     select,
     stack_loaded,
     stack_padded,
@@ -173,21 +172,19 @@ def _groups(sizes: np.ndarray, spread: float = 1.5):
     smallest in their group share the group's largest sizes (one compile per pair of groups;
     a folder meshed at one ``n_vertices`` is a single group).  ``sizes``: (K, 3) vertex, face
     and fan counts.  Returns each shape's group (K,) and {group: (V, F, W) padded sizes}."""
-    buckets = np.array(
-        [
-            [bucket_size(int(v), VERTEX_BUCKET), bucket_size(int(f), FACE_BUCKET)]
-            for v, f, _ in sizes
-        ]
-    )
-    width = bucket_size(int(np.max(sizes[:, 2])), FAN_BUCKET)
-    order = np.argsort(buckets[:, 0], kind="stable")
+    buckets = np.array([bucket_size(int(v), VERTEX_BUCKET) for v in sizes[:, 0]])
+    width = int(np.max(sizes[:, 2]))  # one fan width for all groups
+    order = np.argsort(buckets, kind="stable")
     group = np.zeros(len(sizes), int)
     n_groups, first = 0, None  # ``first``: the smallest shape of the current group
     for k in order:
-        if first is None or buckets[k, 0] > spread * buckets[first, 0]:
+        if first is None or buckets[k] > spread * buckets[first]:
             n_groups, first = n_groups + 1, k
         group[k] = n_groups - 1
-    padded = {g: (*(int(s) for s in buckets[group == g].max(0)), width) for g in range(n_groups)}
+    padded = {
+        g: padded_sizes(*(int(n) for n in sizes[group == g, :2].max(0)), width)
+        for g in range(n_groups)
+    }
     return group, padded
 
 

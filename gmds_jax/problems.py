@@ -281,6 +281,34 @@ def bucket_size(n: int, step: int, per_octave: int = 8) -> int:
     return -(-n // unit) * unit
 
 
+#: Padding steps of a solve's sizes (``padded_sizes``).
+VERTEX_BUCKET = 64
+FACE_BUCKET = 128
+FAN_BUCKET = 2
+#: The least fan width of a single pair's solve (``padded_sizes``' ``min_fan_width``).
+PAIR_FAN_WIDTH = 12
+
+
+def padded_sizes(
+    n_vertices: int, n_faces: int, fan_width: int, min_fan_width: int = 0
+) -> tuple[int, int, int]:
+    """The (V, F, W) that shapes of these sizes (the largest of a pair or a group) are padded
+    to before a solve: each distinct result is one compiled program.
+
+    Vertices are bucketed (a few sizes per doubling: the work grows with V).  Faces are padded
+    to twice the padded vertex count, which every planar triangulation fits (F < 2V): no solve
+    reads the face list except by index, so the face count costs nothing and then never
+    splits programs (it fell in three buckets among real silhouettes meshed at one vertex
+    count).  The fan width (the most faces at one vertex: 7-11 there, set by a single vertex)
+    goes up in steps of 2, to at least ``min_fan_width``: the face hops probe n × W faces per
+    sweep, so W costs time (10 → 12: 3-5 % of a solve), and a matrix pads all its shapes to
+    one width anyway; single pairs (``PAIR_FAN_WIDTH``) pay that for one program instead of
+    several."""
+    V = bucket_size(n_vertices, VERTEX_BUCKET)
+    F = max(2 * V, bucket_size(n_faces, FACE_BUCKET))
+    return V, F, max(int(min_fan_width), bucket_size(fan_width, FAN_BUCKET))
+
+
 def _padding(dv: int, df: int, dw: int) -> dict:
     """How each padded field of ``Sampled`` grows: field → (pad widths, fill value)."""
     rows_v, rows_f, cols_v = [(0, dv), (0, 0)], [(0, df), (0, 0)], [(0, 0), (0, dv)]
