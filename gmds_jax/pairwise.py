@@ -37,9 +37,7 @@ from .distances import (
 from .geometry.mesh import Shape
 from .objective import correspondence_tables, mean_distortion
 from .problems import (
-    VERTEX_BUCKET,
     Sampled,
-    bucket_size,
     padded_sizes,
     select,
     stack_loaded,
@@ -172,8 +170,8 @@ def _groups(sizes: np.ndarray, spread: float = 1.5):
     smallest in their group share the group's largest sizes (one compile per pair of groups;
     a folder meshed at one ``n_vertices`` is a single group).  ``sizes``: (K, 3) vertex, face
     and fan counts.  Returns each shape's group (K,) and {group: (V, F, W) padded sizes}."""
-    buckets = np.array([bucket_size(int(v), VERTEX_BUCKET) for v in sizes[:, 0]])
     width = int(np.max(sizes[:, 2]))  # one fan width for all groups
+    buckets = np.array([padded_sizes(*(int(n) for n in s[:2]), width)[0] for s in sizes])
     order = np.argsort(buckets, kind="stable")
     group = np.zeros(len(sizes), int)
     n_groups, first = 0, None  # ``first``: the smallest shape of the current group

@@ -48,15 +48,14 @@ def _shapes(tree):
 def test_padded_sizes_fit_every_mesh_and_follow_the_vertex_bucket(family):
     for n, shapes in family.items():
         raw = np.array([_sizes(x) for x in shapes])
-        padded = {padded_sizes(*s, PAIR_FAN_WIDTH) for s in raw}
-        for (V, F, W), (Vp, Fp, Wp) in zip(raw, (padded_sizes(*s, PAIR_FAN_WIDTH) for s in raw)):
+        padded = [padded_sizes(*s, PAIR_FAN_WIDTH) for s in raw]
+        for (V, F, W), (Vp, Fp, Wp) in zip(raw, padded):
             assert V <= Vp and F <= Fp and W <= Wp
             assert Fp == 2 * Vp  # every planar triangulation has F < 2V
             assert Wp == max(PAIR_FAN_WIDTH, W + W % 2)
-        vertex_buckets = {p[0] for p in padded}
         # One program per vertex bucket, where the face and fan counts alone would have split
         # the family (so the property is not trivially true of these meshes).
-        assert len(padded) == len(vertex_buckets)
+        assert len(set(padded)) == len({p[0] for p in padded})
         split = {(bucket_size(F, FACE_BUCKET), W + W % 2) for _, F, W in raw}
         assert len(split) > 1, (n, split)
 
