@@ -81,6 +81,13 @@ def _add_mesh_options(p: argparse.ArgumentParser) -> None:
         default="exact",
         help="geodesic method (default: exact)",
     )
+    p.add_argument(
+        "--on-multiple",
+        choices=("warn", "error", "ignore"),
+        default="warn",
+        help="an image of several connected components: warn (default: keep the largest when the "
+        "others are specks under 10%% of its area, else an error), error (refuse), ignore (keep the largest)",
+    )  # fmt: skip
 
 
 def _cmd_shape(args) -> int:
@@ -159,6 +166,7 @@ def _load(path, args):
         threshold=args.threshold,
         foreground=args.foreground,
         geodesic_method=args.geodesics,
+        on_multiple=args.on_multiple,
     )
 
 
@@ -358,7 +366,7 @@ def _prepared(paths, args, n_samples: int):
     cache = False if args.no_cache else args.cache
     return gj.PreparedShapes(
         paths, n_samples=n_samples, normalize=args.normalize, cache=cache, n_vertices=args.n_vertices, threshold=args.threshold,
-        foreground=args.foreground, geodesic_method=args.geodesics,
+        foreground=args.foreground, geodesic_method=args.geodesics, on_multiple=args.on_multiple,
     )  # fmt: skip
 
 

@@ -304,3 +304,20 @@ def test_warnings_are_one_line_each_on_stderr(tmp_path, capsys, monkeypatch):
     assert len(lines) == 1 and lines[0].startswith("gmds-jax shape: UserWarning: ")
     assert "2 connected components" in lines[0] and "keeping the largest" in lines[0]
     assert "connected components" not in out
+
+
+def test_an_image_of_two_shapes_is_refused_unless_told(tmp_path, capsys, monkeypatch):
+    """Two components of comparable size: a one-line error naming the way out, exit 2 (not
+    half an image meshed); --on-multiple ignore keeps the largest."""
+    from gmds_jax.preprocess import mesh_cache
+
+    monkeypatch.setenv(mesh_cache.ENV, "off")
+    yy, xx = np.mgrid[:80, :120]
+    two = ((xx - 30) ** 2 + (yy - 40) ** 2 < 20**2) | ((xx - 90) ** 2 + (yy - 40) ** 2 < 12**2)
+    path = tmp_path / "two.png"
+    Image.fromarray(np.where(two, 0, 255).astype(np.uint8)).save(path)
+    assert main(["shape", str(path), "--n-vertices", "100"]) == 2
+    line = _error(capsys)
+    assert "second largest" in line and "--on-multiple ignore" in line
+    assert main(["shape", str(path), "--n-vertices", "100", "--on-multiple", "ignore"]) == 0
+    assert '"vertices"' in capsys.readouterr().out

@@ -328,7 +328,7 @@ def test_float64_without_x64_warns_once_at_the_caller(monkeypatch):
 
 
 def _two_components():
-    return _disk(w=80) | _disk(w=80, r=6, cx=65)
+    return _disk(w=80) | _disk(w=80, r=4, cx=65)  # a speck: 8 % of the shape
 
 
 def test_warnings_point_at_the_caller_for_arrays():

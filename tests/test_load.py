@@ -77,13 +77,35 @@ def test_palette_and_files(tmp_path):
     assert gj.load_shape(tmp_path / "disk.pgm", n_vertices=200).n_vertices > 150
 
 
-def test_largest_component_kept_with_warning():
-    mask = _disk_mask(w=120) | _disk_mask(w=120, r=8, cx=100)
+@pytest.mark.parametrize("speck_radius", [2, 4, 6])
+def test_largest_component_kept_with_warning(speck_radius):
+    """A speck (under 10 % of the shape's area) is dropped with a warning; "error" refuses it."""
+    mask = _disk_mask(w=120) | _disk_mask(w=120, r=speck_radius, cx=100)
     with pytest.warns(UserWarning, match="2 connected components"):
         shape = gj.load_shape(mask, n_vertices=200)
     assert float(np.max(shape.vertices[:, 0])) < 60
     with pytest.raises(ValueError, match="connected components"):
         gj.load_shape(mask, n_vertices=200, on_multiple="error")
+
+
+@pytest.mark.parametrize("second_radius", [7, 12, 20])
+def test_comparable_components_are_refused(second_radius):
+    """A second component of 10 % or more of the largest's area is no speck: by default the
+    mask is refused (which is the shape is ambiguous); on_multiple="ignore" keeps the
+    largest, silently, whichever side of the image it is on."""
+    for cx_big, cx_other in ((35, 95), (95, 35)):
+        mask = _disk_mask(w=130, cx=cx_big) | _disk_mask(w=130, r=second_radius, cx=cx_other)
+        with pytest.raises(
+            ValueError, match=r"second largest .* not a speck.*on_multiple='ignore'"
+        ):
+            gj.load_shape(mask, n_vertices=200)
+        if second_radius == 20:  # equal halves: no largest to keep
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            shape = gj.load_shape(mask, n_vertices=200, on_multiple="ignore")
+        x = np.asarray(shape.vertices[:, 0])
+        assert np.all(np.abs(x - cx_big) <= 21)
 
 
 def test_holes_stay_holes():
@@ -157,7 +179,7 @@ def test_mesh_cache_reuses_meshes_of_unchanged_files(tmp_path, monkeypatch):
     monkeypatch.setenv(mesh_cache.ENV, str(tmp_path / "meshes"))
     mask = np.zeros((90, 120), bool)
     mask[20:70, 10:50] = True
-    mask[30:50, 80:100] = True  # a second, smaller component: a warning
+    mask[30:40, 80:90] = True  # a speck (5 % of the shape): a warning
     path = tmp_path / "two.png"
     Image.fromarray((~mask * 255).astype(np.uint8)).save(path)
     calls = []
@@ -184,7 +206,7 @@ def test_mesh_cache_reuses_meshes_of_unchanged_files(tmp_path, monkeypatch):
         gj.load_shape(path, n_vertices=200)
     assert len(calls) == 3
 
-    mask[60:80, 60:70] = True  # edited image: meshed anew
+    mask[75:80, 60:70] = True  # edited image (another speck): meshed anew
     Image.fromarray((~mask * 255).astype(np.uint8)).save(path)
     with pytest.warns(UserWarning):
         gj.load_shape(path, n_vertices=200)

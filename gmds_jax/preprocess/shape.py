@@ -203,8 +203,9 @@ def load_shape(
       simplify_tolerance: boundary simplification in pixels (Douglas-Peucker on the
         half-coverage contour), >= 0, default 1 px.  Ignored for polygon input.
       min_hole_area: holes smaller than this (pixels) are filled; default max(8, 0.1 % area).
-      on_multiple: several components → ``"warn"`` (default; the largest is kept), ``"error"``
-        or ``"ignore"``.
+      on_multiple: several components → ``"warn"`` (default: the largest is kept with a
+        warning when the others are specks, under 10 % of its area, else ``ValueError``),
+        ``"error"`` (any second component) or ``"ignore"`` (keep the largest).
       geodesic_method: ``"exact"`` (default) or ``"marching"``, see ``geodesic_matrix``.
       dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
       cache: for an image file, keep its mesh on disk and reuse it when the same file is
