@@ -53,7 +53,7 @@ __all__ = [
     "GHResult", "ParetoResult", "gromov_hausdorff", "partial_similarity", "canonical_forms_distance",
     "canonical_form", "smooth_distance", "gmds_options", "partial_options", "DEFAULT_LAMBDAS",
     "solve_pair", "solve_partial", "evaluate_pair", "check_converged", "ConvergenceWarning",
-    "gh_lower_bound",
+    "gh_lower_bound", "prefetch_partial",
 ]  # fmt: skip
 
 #: default partiality bounds of the frontier (fractions of μ(a) + μ(b)).
@@ -636,6 +636,20 @@ def partial_similarity(
     delta = finite_number(delta, "delta")
     if not 0.0 < delta <= 1.0:
         raise ValueError(f"delta must be in (0, 1], got {delta}")
+    A, B, lam, opts, popts, threads = _partial_problem(
+        a, b, lambdas, n_samples, loss, alternations, crispness, ranked_start, threads, options
+    )
+    result = _in_canonical_order(
+        A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts, threads)
+    )
+    return dataclasses.replace(result, delta=float(delta))
+
+
+def _partial_problem(
+    a, b, lambdas, n_samples, loss, alternations, crispness, ranked_start, threads, options
+):
+    """``partial_similarity``'s checked inputs: the prepared shapes, the λ values (on the
+    device, in the shapes' dtype), the GMDS and partial options and the role threads."""
     lam = check_lambdas(lambdas)
     popts = partial_options(
         alternations=alternations, crispness=crispness, ranked_start=ranked_start
@@ -645,7 +659,24 @@ def partial_similarity(
     check_dtypes(a, b)
     A, B = prepared_shape(a, n_samples), prepared_shape(b, n_samples)
     lam = jax.device_put(np.asarray(lam, A.geodesics.dtype))
-    result = _in_canonical_order(
-        A, B, lambda x, y: _solve_partial_result(*_bucketed(x, y), lam, opts, popts, threads)
+    return A, B, lam, opts, popts, threads
+
+
+def prefetch_partial(
+    a, b, *, lambdas=DEFAULT_LAMBDAS, n_samples: int = 50, loss: str = "linf",
+    alternations: int = 4, crispness: float = 1.0, ranked_start: float = 0.05,
+    threads: int | None = None, **options,
+) -> None:  # fmt: skip
+    """Start loading (or compiling) the frontier program that ``partial_similarity(a, b,
+    ...)`` with the same arguments will run, in a background thread, and return at once: work
+    done meanwhile (another solve, plotting) overlaps it.  Loading a cached frontier program
+    takes seconds on a CPU (about 3 s at 1000 vertices), compiling it about a minute.  Without
+    the compilation cache (``GMDS_JAX_COMPILATION_CACHE=off``) it does nothing."""
+    A, B, lam, opts, popts, threads = _partial_problem(
+        a, b, lambdas, n_samples, loss, alternations, crispness, ranked_start, threads, options
     )
-    return dataclasses.replace(result, delta=float(delta))
+    A, B = _bucketed(A, B)  # the program depends on the padded sizes only, not on the order
+    if threads >= 2:
+        _role_frontier.warm(*padded_roles(A, B), lam, opts=opts, popts=popts)
+    else:
+        _solve_partial_fields.warm(A, B, lam, opts=opts, popts=popts)

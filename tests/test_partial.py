@@ -476,6 +476,41 @@ def test_two_role_threads_give_the_one_program_frontier(small_shapes):
         gj.partial_similarity(a, b, threads=0, **settings)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("threads", [1, 2])
+def test_prefetch_loads_the_program_the_frontier_calls(small_shapes, monkeypatch, threads):
+    """``prefetch_partial`` starts exactly the program that ``partial_similarity`` with the
+    same arguments then calls (one key, either order of the shapes), and changes no result."""
+    import traceback
+
+    from gmds_jax import _jit, distances
+
+    if _jit.exported_folder() is None:
+        pytest.skip("programs are loaded ahead only with the compilation cache on")
+    a, b = small_shapes[0], small_shapes[2]
+    settings = dict(n_samples=20, lambdas=(0.0, 0.1, 0.3), alternations=2, threads=threads)
+    before = gj.partial_similarity(a, b, **settings)
+    entry = distances._role_frontier if threads == 2 else distances._solve_partial_fields
+    cache, keys = entry._exported, {"warm": set(), "call": set()}
+    cache.clear()  # programs in memory from the call above: the prefetch loads them again
+    bind = cache._bind
+
+    def recording(args, kwargs):
+        out = bind(args, kwargs)
+        caller = "warm" if any(f.name == "warm" for f in traceback.extract_stack()) else "call"
+        keys[caller].add(out[3])
+        return out
+
+    monkeypatch.setattr(cache, "_bind", recording)
+    distances.prefetch_partial(b, a, **settings)  # the other order: the same program
+    assert len(keys["warm"]) == 1 and cache.n_warmed() == 1
+    after = gj.partial_similarity(a, b, **settings)
+    assert keys["call"] and keys["call"] <= keys["warm"], keys
+    assert cache.n_warmed() == 1  # the call waited for the prefetched program
+    np.testing.assert_array_equal(np.asarray(before.epsilons), np.asarray(after.epsilons))
+    assert float(before.salukwadze) == float(after.salukwadze)
+
+
 def _subjaxprs(eqn):
     """The jaxprs in an equation's parameters (loop bodies, branches, ...)."""
     for value in eqn.params.values():
