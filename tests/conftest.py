@@ -1,4 +1,5 @@
 import os
+import traceback
 
 import jax
 import jaxtyping
@@ -83,3 +84,18 @@ def small_shapes():
     import gmds_jax as gj
 
     return [gj.load_shape(small_mask(k), n_vertices=300) for k in range(len(SMALL_SHAPES))]
+
+
+def record_program_keys(cache, monkeypatch) -> dict:
+    """The program keys an ``ExportedCache`` (``gmds_jax._exported``) binds from now on, by
+    caller: {"warm": keys compiled or loaded ahead, "call": keys called}."""
+    keys, bind = {"warm": set(), "call": set()}, cache._bind
+
+    def recording(args, kwargs):
+        out = bind(args, kwargs)
+        caller = "warm" if any(f.name == "warm" for f in traceback.extract_stack()) else "call"
+        keys[caller].add(out[3])
+        return out
+
+    monkeypatch.setattr(cache, "_bind", recording)
+    return keys

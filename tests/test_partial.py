@@ -31,6 +31,8 @@ from gmds_jax.solvers.partial import (
     salukwadze_scores,
 )
 
+from .conftest import record_program_keys
+
 N_VERTICES = 450
 
 
@@ -481,8 +483,6 @@ def test_two_role_threads_give_the_one_program_frontier(small_shapes):
 def test_prefetch_loads_the_program_the_frontier_calls(small_shapes, monkeypatch, threads):
     """``prefetch_partial`` starts exactly the program that ``partial_similarity`` with the
     same arguments then calls (one key, either order of the shapes), and changes no result."""
-    import traceback
-
     from gmds_jax import _jit, distances
 
     if _jit.exported_folder() is None:
@@ -491,17 +491,9 @@ def test_prefetch_loads_the_program_the_frontier_calls(small_shapes, monkeypatch
     settings = dict(n_samples=20, lambdas=(0.0, 0.1, 0.3), alternations=2, threads=threads)
     before = gj.partial_similarity(a, b, **settings)
     entry = distances._role_frontier if threads == 2 else distances._solve_partial_fields
-    cache, keys = entry._exported, {"warm": set(), "call": set()}
+    cache = entry._exported
     cache.clear()  # programs in memory from the call above: the prefetch loads them again
-    bind = cache._bind
-
-    def recording(args, kwargs):
-        out = bind(args, kwargs)
-        caller = "warm" if any(f.name == "warm" for f in traceback.extract_stack()) else "call"
-        keys[caller].add(out[3])
-        return out
-
-    monkeypatch.setattr(cache, "_bind", recording)
+    keys = record_program_keys(cache, monkeypatch)
     distances.prefetch_partial(b, a, **settings)  # the other order: the same program
     assert len(keys["warm"]) == 1 and cache.n_warmed() == 1
     after = gj.partial_similarity(a, b, **settings)

@@ -22,6 +22,8 @@ import gmds_jax as gj
 from gmds_jax import datasets, pairwise, store
 from gmds_jax.cli import main
 
+from .conftest import record_program_keys
+
 LOAD = dict(n_vertices=150)
 SETTINGS = dict(n_samples=8, batch_size=2, threads=1, progress=False)
 MATRIX_ARGS = ["--n-vertices", "150", "--n-samples", "8", "--batch-size", "2", "--threads", "1"]
@@ -257,16 +259,7 @@ def test_the_program_compiled_ahead_is_the_one_called(
     if _jit.exported_folder() is None:
         pytest.skip("programs compile ahead only with the compilation cache on")
     D, shapes = reference
-    cache, keys = pairwise._gh_chunk._exported, {"warm": set(), "call": set()}
-    bind = cache._bind
-
-    def recording(args, kwargs):
-        out = bind(args, kwargs)
-        caller = "warm" if any(f.name == "warm" for f in traceback.extract_stack()) else "call"
-        keys[caller].add(out[3])
-        return out
-
-    monkeypatch.setattr(cache, "_bind", recording)
+    keys = record_program_keys(pairwise._gh_chunk._exported, monkeypatch)
     if overlap is not None:
         monkeypatch.setattr(pairwise, "OVERLAP_BYTES", overlap)
     inputs = shapes if source == "store" else [shapes[k] for k in range(len(shapes))]
