@@ -208,11 +208,12 @@ def _cmd_compare(args) -> int:
                 f"use --n-vertices {math.ceil(n_cf / 0.9)} or more"  # meshes have n_vertices ± 10 %
             )
     A, B = _scaled(a, args), _scaled(b, args)
+    gmds = dict(n_samples=args.n_samples, loss=args.loss)
     # the frontier program loads (seconds) on another core while GH and canonical forms run
-    gj.distances.prefetch_partial(A, B, n_samples=args.n_samples, loss=args.loss)
-    result = gj.gromov_hausdorff(A, B, n_samples=args.n_samples, loss=args.loss)
+    gj.distances.prefetch_partial(A, B, **gmds)
+    result = gj.gromov_hausdorff(A, B, **gmds)
     cf = gj.canonical_forms_distance(_scaled(a, args, n_cf), _scaled(b, args, n_cf), n_samples=n_cf)
-    partial = gj.partial_similarity(A, B, n_samples=args.n_samples, loss=args.loss)
+    partial = gj.partial_similarity(A, B, **gmds)
     seconds = time.perf_counter() - t0
     info = {
         "a": os.fspath(args.a),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import inspect
 import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -662,19 +663,17 @@ def _partial_problem(
     return A, B, lam, opts, popts, threads
 
 
-def prefetch_partial(
-    a, b, *, lambdas=DEFAULT_LAMBDAS, n_samples: int = 50, loss: str = "linf",
-    alternations: int = 4, crispness: float = 1.0, ranked_start: float = 0.05,
-    threads: int | None = None, **options,
-) -> None:  # fmt: skip
+def prefetch_partial(a, b, **kwargs) -> None:
     """Start loading (or compiling) the frontier program that ``partial_similarity(a, b,
-    ...)`` with the same arguments will run, in a background thread, and return at once: work
-    done meanwhile (another solve, plotting) overlaps it.  Loading a cached frontier program
-    takes seconds on a CPU (about 3 s at 1000 vertices), compiling it about a minute.  Without
-    the compilation cache (``GMDS_JAX_COMPILATION_CACHE=off``) it does nothing."""
-    A, B, lam, opts, popts, threads = _partial_problem(
-        a, b, lambdas, n_samples, loss, alternations, crispness, ranked_start, threads, options
-    )
+    **kwargs)`` will run, in a background thread, and return at once: work done meanwhile
+    (another solve, plotting) overlaps it.  Loading a cached frontier program takes seconds on
+    a CPU (about 3 s at 1000 vertices), compiling it about a minute.  Without the compilation
+    cache (``GMDS_JAX_COMPILATION_CACHE=off``) it does nothing.  ``kwargs``: those of
+    ``partial_similarity`` (its defaults, checked the same way)."""
+    bound = inspect.signature(partial_similarity).bind(a, b, **kwargs)
+    bound.apply_defaults()
+    bound.arguments.pop("delta")  # the crisp threshold: not part of the program
+    A, B, lam, opts, popts, threads = _partial_problem(**bound.arguments)
     A, B = _bucketed(A, B)  # the program depends on the padded sizes only, not on the order
     if threads >= 2:
         _role_frontier.warm(*padded_roles(A, B), lam, opts=opts, popts=popts)

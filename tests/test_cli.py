@@ -94,10 +94,22 @@ def image_folder(tmp_path_factory):
     return folder
 
 
-def test_compare_json_has_the_contract_keys(image_folder, capsys):
+def test_compare_json_has_the_contract_keys(image_folder, capsys, monkeypatch):
+    """The keys; and the frontier program is prefetched (before the GH solve) with the
+    arguments of the partial-similarity call that then runs it."""
+    import gmds_jax as gj
+
+    calls = []
+    for module, name in ((gj.distances, "prefetch_partial"), (gj, "gromov_hausdorff"), (gj, "partial_similarity")):  # fmt: skip
+        real = getattr(module, name)
+        monkeypatch.setattr(
+            module, name, lambda *a, _n=name, _f=real, **k: calls.append((_n, k)) or _f(*a, **k)
+        )
     a, b = image_folder / "a_quad0.png", image_folder / "c_antler.png"
     small = ["--n-vertices", "300", "--n-samples", "20"]
     assert main(["compare", str(a), str(b), "--json", *small]) == 0
+    assert [n for n, _ in calls] == ["prefetch_partial", "gromov_hausdorff", "partial_similarity"]
+    assert calls[0][1] == calls[2][1] == {"n_samples": 20, "loss": "linf"}
     info = json.loads(capsys.readouterr().out)
     assert {"gromov_hausdorff", "canonical_forms", "salukwadze", "seconds"} <= set(info)
     assert (
