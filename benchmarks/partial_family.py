@@ -23,6 +23,10 @@ over μ(a) + μ(b), ``PartCase.share``; one compile for every case):
   * ε(share + 0.02) / ε(0) (target ≤ 0.15);
   * the part's mean membership at the frontier point λ = share + 0.02 (≤ 0.3: the solver found
     the part where it may leave it out, wherever eq. 14 puts the Salukwadze point);
+  * for a missing limb, whether d_S is below the partiality weight of every whole cut of the
+    limb or of a twin (a's samples in it; eq. 18): eq. 14 scores such a cut at least that, so
+    then no solver can leave the whole limb out at the Salukwadze point; and the missing limbs'
+    results per built-in class;
   * with ``--nearest-class``: d_S(a, b) over d_S(a, nearest other class), the least d_S between
     a and one random pose of each other built-in class at a's pixel size, on the same λ grid
     (target < ½).
@@ -101,9 +105,11 @@ def main() -> None:
             region, _ = _missing_region(case, res.points_a, lambda r: ms_a[r].mean())
             part_at = float(ms_a[region].mean()) if region.any() else np.nan
         row = dict(
-            k=k, kind=case.kind, share=s, n_part=int(m_part.size), part=float(m_part.mean()) if m_part.size else np.nan,
-            strict=float(strict), rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
+            k=k, kind=case.kind, class_name=case.class_name, share=s, n_part=int(m_part.size),
+            part=float(m_part.mean()) if m_part.size else np.nan, strict=float(strict),
+            rest=float(m_rest.mean()), ratio=ratio, salukwadze=float(res.salukwadze),
             part_at_share=part_at, at_share=bool(int(res.index) == at),
+            below_whole_cut=not on_b and float(res.salukwadze) < _whole_cut_weight(case, a, b, res, args.n_samples),
         )  # fmt: skip
         if args.nearest_class:
             nearest = min(
@@ -194,8 +200,20 @@ def main() -> None:
                 f" median ratio {np.median([r['ds_ratio'] for r in sel]):.2f}"
             )
         if kind == "missing":
-            line += f" | strict (the cut limb itself) ≤ 0.3: {share_of([r['strict'] for r in sel], lambda x: x <= 0.3)}"
+            line += (
+                f" | strict (the cut limb itself) ≤ 0.3: {share_of([r['strict'] for r in sel], lambda x: x <= 0.3)}"
+                f" | d_S below every whole cut of the limb or a twin: {share_of([r['below_whole_cut'] for r in sel], lambda x: x)}"
+            )
         print(line)
+    missing = [r for r in rows if r["kind"] == "missing"]
+    for name in sorted({r["class_name"] for r in missing}):
+        sel = [r for r in missing if r["class_name"] == name]
+        print(
+            f"missing, {name:9s} ({len(sel):2d}): left out at the Salukwadze point "
+            f"{sum(r['part'] <= 0.3 for r in sel):2d}, at λ = share + 0.02 "
+            f"{sum(r['part_at_share'] <= 0.3 for r in sel):2d}; d_S below every whole cut "
+            f"{sum(r['below_whole_cut'] for r in sel):2d}; median share {np.median([r['share'] for r in sel]):.3f}"
+        )
     if args.figure:
         _figure(shown, args.figure)
     if args.timing:
@@ -208,6 +226,23 @@ def _missing_region(case, xy, kept):
     regions = [datasets.in_part(case, xy, r) for r in (case.part, *case.twins)]
     values = [kept(r) if r.any() else np.inf for r in regions]
     return regions[int(np.argmin(values))], values[0]
+
+
+def _whole_cut_weight(case, a, b, res, n_samples: int) -> float:
+    """The least partiality of a crisp part that leaves all of a's samples of the cut limb, or
+    of one of its twins, out: their share of the partiality weights (eq. 18).  Eq. 14 scores
+    such a part at least this, so when the solver's d_S (the score of a part it found: at or
+    above the true minimum) is below it, no whole cut of the limb can be the Salukwadze point,
+    however well the frontier is solved."""
+    from gmds_jax.solvers.partial import partiality_weights
+
+    weights = np.asarray(partiality_weights(gj.sampled(a, n_samples), gj.sampled(b, n_samples)))[
+        :n_samples
+    ]
+    xy = np.asarray(res.points_a)
+    return min(
+        float(weights[datasets.in_part(case, xy, r)].sum()) for r in (case.part, *case.twins)
+    )
 
 
 def _other_classes(case, seed: int, k: int):

@@ -352,6 +352,7 @@ class PartCase:
         the same as the cut one (the same parts, hanging at the same places of the same chain
         of parts from the root, e.g. the other arm): leaving out a twin instead is an equally
         exact answer.
+      class_name: the built-in class of the base (``CLASSES``), "" for a base of your own.
     """
 
     mask: np.ndarray
@@ -361,6 +362,7 @@ class PartCase:
     width: float = 0.0
     length: float = 0.0
     twins: tuple[np.ndarray, ...] = ()
+    class_name: str = ""
 
     @property
     def share(self) -> float:
@@ -514,7 +516,7 @@ def missing_part(shape: ArticulatedShape, *, seed: int | np.random.Generator = 0
     labels, n = ndimage.label(shape.mask & ~cut)
     keep = labels == 1 + np.argmax(ndimage.sum(np.ones_like(labels), labels, range(1, n + 1)))
     out, base, part, *twins = _crop(keep, shape.mask, shape.mask & ~keep, *twins)
-    return PartCase(out, base, part, "missing", twins=tuple(twins))
+    return PartCase(out, base, part, "missing", twins=tuple(twins), class_name=shape.class_name)
 
 
 def part_cases(
@@ -547,7 +549,11 @@ def _part_cases(n: int, seed, bases, kinds, sizes):
             if kind == "missing":
                 raise ValueError("kind 'missing' needs the built-in articulated bases")
             base = np.asarray(bases[rng.integers(len(bases))], bool)
-        yield missing_part(art, seed=rng) if kind == "missing" else extra_part(base, kind, seed=rng)
+        if kind == "missing":
+            yield missing_part(art, seed=rng)
+        else:
+            case = extra_part(base, kind, seed=rng)
+            yield dataclasses.replace(case, class_name=name) if bases is None else case
 
 
 def in_part(case: PartCase, points: np.ndarray, part: np.ndarray | None = None) -> np.ndarray:

@@ -74,11 +74,14 @@ def test_part_cases_are_a_reproducible_family():
     assert [c.kind for c in first] == [*datasets.EXTRA_KINDS, "missing", "spear"]
     for a, b in zip(first, again):
         assert np.array_equal(a.mask, b.mask) and np.array_equal(a.part, b.part)
+    for k, case in enumerate(first):  # the class each case's generator drew first
+        rng = np.random.default_rng([4, k])
+        assert case.class_name == datasets.CLASSES[rng.integers(len(datasets.CLASSES))]
     other = next(datasets.part_cases(1, seed=5))
     assert not np.array_equal(other.mask, first[0].mask)
     horse = ~skimage.data.horse()  # scikit-image's horse: black on white
     cases = list(datasets.part_cases(3, seed=1, bases=[horse], kinds=datasets.EXTRA_KINDS))
-    assert all(c.base.sum() == horse.sum() for c in cases)
+    assert all(c.base.sum() == horse.sum() and c.class_name == "" for c in cases)
     with pytest.raises(ValueError, match="articulated"):
         next(datasets.part_cases(1, bases=[horse], kinds=("missing",)))
     for bad in (-1, 2.5):  # refused at the call, not later at the first case
