@@ -2,7 +2,7 @@
 forms vs POT exact GW vs OTT-JAX entropic GW, with GH's certified lower bounds.
 
     python benchmarks/retrieval.py --data DIR [--classes N] [--per-class M] [--n-vertices 600] [--n-samples 50]
-        [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--samplings K] [--no-pot] [--no-ott]
+        [--lp 2 4] [--ott-eps 0.005 0.02 0.05] [--samplings K] [--refine PASSES] [--no-pot] [--no-ott]
         [--save DIR [--resume]]
 
 Labels come from file names ``<prefix><class>_<index>.<ext>`` (Tari-1000 ``obj12_3.pgm.png.png``,
@@ -20,7 +20,9 @@ GH rows: the L∞ distance (with ``lower_bounds=True``: the median certified gap
 measure-weighted L_p mean distortion of L_p-optimal maps).  Scores (``gj.metrics.evaluate``):
 nearest-neighbour accuracy, bull's eye (2 × class size), mean average precision.  Seconds are
 wall time of each matrix (GMDS/CF/OTT include compile; loading and geodesics are shared and
-reported separately).  ``--save DIR`` writes every matrix (each sampling's too) as soon as it is
+reported separately).  ``--refine PASSES`` adds, per GH matrix, the row of
+``gj.refine_matrix`` (pairs above their best two-leg path solved again from composed maps).
+``--save DIR`` writes every matrix (each sampling's too) as soon as it is
 computed, and ``--resume`` continues a stopped run from DIR: a run of many samplings on a large
 set (hours) can be split over several processes.
 """
@@ -265,6 +267,12 @@ def main():
         action="store_true",
         help="with --samplings: no least-of-K row for GH L∞ (K more L∞ matrices)",
     )
+    ap.add_argument(
+        "--refine", type=int, default=0, metavar="PASSES",
+        help="also a row per GH matrix (sampling 0) after gj.refine_matrix(passes=PASSES): its "
+        "pairs more than 5 %% above their best two-leg path solved again from composed maps "
+        "(seconds: the matrix's plus the refinement's)",
+    )  # fmt: skip
     ap.add_argument("--no-pot", action="store_true")
     ap.add_argument("--no-ott", action="store_true")
     ap.add_argument(
@@ -335,11 +343,13 @@ def main():
     methods = [
         (linf_row, "GMDS GH L∞", linf, 1 if args.no_linf_samplings else many, ("gh_lower_bounds",))
     ]
+    gh_values = {linf_row: dict(distance="linf")}  # what each GH row holds, for --refine
     for p in args.lp:
         lp = functools.partial(gmds, kind="gh", distance="lp", p=p)
         methods.append(
             (f"GMDS GH L_p, p = {p:g} (gmds_jax)", f"GMDS GH L_p, p = {p:g}", lp, many, ())
         )
+        gh_values[methods[-1][0]] = dict(distance="lp", p=p)
     cf = functools.partial(gmds, kind="cf")
     methods.append(("canonical forms (gmds_jax)", "canonical forms", cf, many, ()))
     if not args.no_pot:
@@ -365,6 +375,22 @@ def main():
     rows = []
     for name, least_name, *_ in methods:
         rows.append((name, *each[name][0]))
+        if args.refine and name in gh_values:
+            D, t = each[name][0]
+            key = f"{name} + refine_matrix, {args.refine} pass(es)"
+            R, t_refine = saved.get(
+                key,
+                lambda: gj.refine_matrix(
+                    shapes, D, n_samples=args.n_samples, passes=args.refine, progress=False,
+                    **gh_values[name],
+                ),
+            )  # fmt: skip
+            iu = np.triu_indices(len(D), 1)
+            print(
+                f"  {key}: {np.sum(R[iu] < D[iu])} of {len(iu[0])} pairs lowered, mean "
+                f"{np.mean(D[iu]):.4g} → {np.mean(R[iu]):.4g} ({t_refine:.0f} s)"
+            )
+            rows.append((key, R, t + t_refine))
         if len(each[name]) > 1:
             least = np.min([D for D, _ in each[name]], axis=0)
             seconds = sum(t for _, t in each[name])

@@ -34,6 +34,7 @@ from .geometry.deform import Deformable
 from .pairwise import pairwise_distances
 from .preprocess import binarize, load_shape, read_image, shape_from_mesh
 from .problems import Sampled, pad_sampled, sampled, stack
+from .refine import refine_matrix
 from .solvers.gh import GMDSOptions
 from .solvers.partial import PartialOptions
 from .store import PreparedShapes
@@ -77,6 +78,7 @@ __all__ = [
     "ParetoResult",
     "partial_similarity",
     "pairwise_distances",
+    "refine_matrix",
     "datasets",
     "losses",
     "metrics",

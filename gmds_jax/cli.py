@@ -436,6 +436,7 @@ def _cmd_matrix(args) -> int:
         "--distance": args.distance,
         "--p": args.p,
         "--lower-bounds": args.lower_bounds or None,
+        "--refine": args.refine or None,
     }
     if args.kind != "gh" and any(v is not None for v in gh_only.values()):
         raise ValueError(
@@ -443,6 +444,8 @@ def _cmd_matrix(args) -> int:
         )
     if args.kind == "partial" and args.samplings != 1:
         raise ValueError("--samplings: only with --kind gh or cf")
+    if args.refine and args.coordinator is not None:
+        raise ValueError("--refine: one process only (it solves the pairs it picks one by one)")
     # what the matrix holds, with pairwise_distances' defaults (checked here, said at the end)
     value, p = gj.pairwise.matrix_value(args.kind, args.loss, args.distance)
     p = p if args.p is None else args.p
@@ -510,6 +513,13 @@ def _cmd_matrix(args) -> int:
             shapes, checkpoint=None if args.no_resume else chunks, samplings=args.samplings,
             **settings,
         )  # fmt: skip
+        if args.refine:
+            refined = gj.refine_matrix(
+                shapes, D[0] if args.lower_bounds else D, passes=args.refine,
+                **{k: settings[k] for k in ("n_samples", "normalize", "loss")},
+                **{k: v for k, v in gh.items() if k != "lower_bounds"},
+            )  # fmt: skip
+            D = (refined, D[1]) if args.lower_bounds else refined
     if jax.process_index() != 0:  # every process has the matrix; the first writes it
         return 0
     names = [os.path.basename(p) for p in paths]
@@ -868,6 +878,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--samplings", type=_integer(1), default=1,
         help="gh, cf: solve each pair on this many intrinsic farthest-point samplings and keep the least value "
         "(that many times the time; better retrieval, see the README; default 1)",
+    )  # fmt: skip
+    p.add_argument(
+        "--refine", type=_integer(0), default=0, metavar="PASSES",
+        help="gh: then solve again every pair more than 5%% above its best two-leg path d(a,k) + d(k,b), "
+        "from the maps composed along it, keeping the lower value (gmds_jax.refine_matrix; PASSES rounds, "
+        "default 0: off; 1 is about twice the matrix's time on Kimia-99, for better retrieval: see the README)",
     )  # fmt: skip
     p.add_argument(
         "--plot",
