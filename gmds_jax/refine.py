@@ -29,10 +29,10 @@ from tqdm.auto import tqdm
 
 from ._checks import finite_number, positive_int
 from ._jit import jit
-from .distances import _bucketed, _in_canonical_order, _solve_result, fingerprint, host_threads
+from .distances import _solve_result, fingerprint, host_threads
 from .objective import distortions, mean_distortion
 from .pairwise import _solver_settings, prepare_shapes
-from .problems import Sampled, check_distance_matrix
+from .problems import PAIR_FAN_WIDTH, Sampled, check_distance_matrix, pad_sampled, padded_sizes
 from .solvers.embedding import MeshPoints
 from .solvers.gh import GMDSOptions, irls
 from .store import PreparedShapes
@@ -41,6 +41,8 @@ __all__ = ["refine_matrix", "compose_maps", "path_bounds"]
 
 #: prepared shapes kept in memory while refining (each a V×V matrix: ~4 MB at 1000 vertices)
 HELD_SHAPES = 128
+#: padded copies of them kept (~5 MB each at 1000 vertices)
+HELD_PADDED = 32
 #: leg solutions kept (each a few kB: the maps of 2 × n_samples points)
 HELD_LEGS = 8192
 
@@ -161,6 +163,24 @@ def refine_matrix(
         with lock:
             return _shape(k)
 
+    @functools.lru_cache(maxsize=HELD_PADDED)
+    def _padded(k: int, sizes: tuple) -> Sampled:
+        return pad_sampled(_shape(k), *sizes)
+
+    def padded_pair(i: int, j: int) -> tuple[Sampled, Sampled]:
+        """Shapes i and j padded as ``gromov_hausdorff`` pads a pair (``_bucketed``); a shape's
+        padded copies are kept, as the sorted pairs use each several times in a row (padding
+        copies two V×V matrices: it was a third of the refinement's time)."""
+        with lock:
+            x, y = _shape(i), _shape(j)
+            sizes = padded_sizes(
+                max(x.vertices.shape[0], y.vertices.shape[0]),
+                max(x.faces.shape[0], y.faces.shape[0]),
+                max(x.fan.shape[1], y.fan.shape[1]),
+                PAIR_FAN_WIDTH,
+            )
+            return _padded(i, sizes), _padded(j, sizes)
+
     keys: dict = {}
     legs: collections.OrderedDict = collections.OrderedDict()
 
@@ -168,6 +188,10 @@ def refine_matrix(
         if k not in keys:
             keys[k] = fingerprint(shape(k))
         return keys[k]
+
+    def canonical(i: int, j: int) -> tuple[int, int]:
+        """The pair in ``gromov_hausdorff``'s order (by ``fingerprint``): d(i, j) == d(j, i)."""
+        return (i, j) if key(i) <= key(j) else (j, i)
 
     def leg(i: int, j: int):
         """The GH solution of (i, j) seen from i, as ``gromov_hausdorff`` computes it (a
@@ -178,9 +202,9 @@ def refine_matrix(
             if found is not None:
                 legs.move_to_end((lo, hi))
         if found is None:
-            found = _in_canonical_order(
-                shape(lo), shape(hi), lambda x, y: _solve_result(*_bucketed(x, y), opts)
-            )
+            first, second = canonical(lo, hi)
+            found = _solve_result(*padded_pair(first, second), opts)
+            found = found if first == lo else found.swapped()
             with lock:
                 legs[lo, hi] = found
                 if len(legs) > HELD_LEGS:
@@ -190,10 +214,10 @@ def refine_matrix(
     def solved_again(pair) -> float:
         """The value of the pair (i, j) refined from the maps composed through k."""
         i, k, j = pair
-        a, c = (i, j) if key(i) <= key(j) else (j, i)  # canonical order: symmetric
+        a, c = canonical(i, j)  # symmetric
         f = compose_maps(leg(a, k), leg(k, c), shape(k))
         g = compose_maps(leg(c, k), leg(k, a), shape(k))
-        return float(_refined(*_bucketed(shape(a), shape(c)), *f, *g, opts=opts, value=value))
+        return float(_refined(*padded_pair(a, c), *f, *g, opts=opts, value=value))
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for _ in range(passes):
