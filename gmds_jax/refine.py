@@ -114,7 +114,7 @@ def refine_matrix(
       D: (K, K) the matrix, computed with the same ``n_samples``, ``normalize``, ``loss``,
         ``distance`` and options as given here (the values are compared, not recomputed).
       passes: rounds of the test and the solves; a later pass sees the values the earlier
-        lowered (on Kimia-99 a second pass improved 54 more pairs after 2,412).
+        lowered (on Kimia-99, L_p: 131 more pairs after the first pass's 2,704).
       tolerance: how far above the path a pair must lie to be solved again.
       threads: pairs solved at once from host threads (default as ``pairwise_distances``: 2 on
         a single CPU device with at least two cores, else 1); the values do not depend on it.

@@ -648,10 +648,11 @@ def test_frontier_program_holds_each_solver_once(shapes):
     assert _irls_loops(frontier) == 2 * per_gmds + 1
 
 
-def test_the_frontier_keeps_the_discrete_starts(shapes, monkeypatch):
-    """The partial problem's solves (the robust ranking maps, the part-weighted ones) start
-    from the discrete search only: its starts were chosen with them, its frontiers are those
-    of before the GW start (``GMDSOptions.gw_start``); a plain GH solve uses the GW start."""
+def test_the_frontier_takes_the_gw_start_in_its_part_weighted_solves(shapes, monkeypatch):
+    """The partial problem's part-weighted GMDS solves start from the GW coupling too
+    (``GMDSOptions.gw_start``), its robust ranking maps from the discrete search alone: one
+    traced GW start per frontier (its one fresh-solve instance), as in a plain GH solve; none
+    with ``gw_start=False``."""
     from gmds_jax.solvers import gh
 
     calls = []
@@ -664,11 +665,15 @@ def test_the_frontier_keeps_the_discrete_starts(shapes, monkeypatch):
     monkeypatch.setattr(gh, "gw_maps", counted)
     a, b, _, _ = shapes
     A, B = gj.sampled(a, 12), gj.sampled(b, 12)
-    jax.make_jaxpr(
-        lambda X, Y: gj.solve_partial(
-            X, Y, jnp.array([0.0, 0.1]), gj.GMDSOptions(), gj.PartialOptions()
+
+    def frontier(options):
+        return lambda X, Y: gj.solve_partial(
+            X, Y, jnp.array([0.0, 0.1]), options, gj.PartialOptions()
         )
-    )(A, B)
-    assert calls == []
-    jax.make_jaxpr(lambda X, Y: solve_gh(X, Y).distance)(A, B)
+
+    jax.make_jaxpr(frontier(gj.GMDSOptions()))(A, B)
     assert calls == [1]
+    jax.make_jaxpr(frontier(gj.GMDSOptions(gw_start=False)))(A, B)
+    assert calls == [1]
+    jax.make_jaxpr(lambda X, Y: solve_gh(X, Y).distance)(A, B)
+    assert calls == [1, 1]

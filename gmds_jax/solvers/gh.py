@@ -77,8 +77,8 @@ class GMDSOptions:
         map and the GW map); the best goes on.
       gw_start: the last of the ``hypotheses`` (when there are at least 2) is the map of an
         entropic Gromov-Wasserstein coupling of the 2 n0 coarsest samples (``init.gw_maps``)
-        instead of the discrete search's (default True; the partial problem keeps the
-        discrete starts: its part-weighted solves and its robust ranking maps).
+        instead of the discrete search's (default True, the partial problem's part-weighted
+        solves included; its robust ranking maps keep the discrete starts).
       hypothesis_levels: how many levels all hypotheses go through before the best one goes on
         alone (default 2: the best after level 12 goes on, of 6, 12, 50 or 6, 12, 24, 50:
         ``levels_for``; None: all but the last).
@@ -506,11 +506,14 @@ def solve_gh(
         B, A, *search, n_maps=n_hyp, parts=part_ba, hists=(h_b, h_a), method=opts.init
     )
 
-    if opts.gw_start and parts is None and n_hyp >= 2:
+    if opts.gw_start and n_hyp >= 2:
         # One start from a coupling of the coarse samples in place of the discrete search's
         # last (second orientation-reversing) map: on the dev benchmark's 2 × 190 pairs the GH
         # distortion within 5 % of the better of GMDS and POT's exact GW for 98 and 96 % of
-        # the pairs, against 82 and 87 %, at the same number of refined hypotheses.
+        # the pairs, against 82 and 87 %, at the same number of refined hypotheses.  With
+        # parts too (the partial problem's part-weighted solves; the coupling is of the whole
+        # coarse samples, and the parts' objective picks the best hypothesis): it took the
+        # frontier's ε(0) of myth-tools man1 / horse1 from 194 to 90 px (GH solve: 128).
         f_gw, g_gw = gw_maps(A, B, min(2 * n0, N), n0)
         f_vertices = f_vertices.at[-1].set(f_gw)
         g_vertices = g_vertices.at[-1].set(g_gw)

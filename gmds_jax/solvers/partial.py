@@ -467,8 +467,7 @@ def solve_partial(
         # at unit diameter), which give up on what the other shape lacks; and map-free, by
         # how badly the other shape matches each sample's distance distribution.
         unit = 1.0 / jnp.maximum(A.diameter, B.diameter)
-        # The discrete starts only, as for the part-weighted solves: the rankings and the
-        # alternation were chosen with them, and the GW start was not measured here.
+        # The discrete starts only: the rankings were chosen with them.
         robust_opts = dataclasses.replace(
             opts, loss=GemanMcClure(popts.ranked_start), gw_start=False
         )
