@@ -197,16 +197,21 @@ def prepared_shape(x, n_samples: int, scale: float | None = None, sampling: int 
     return sampled(x, n_samples, scale=scale, sampling=sampling)
 
 
-def _bucketed(*xs: Sampled) -> list[Sampled]:
-    """The shapes padded to common bucketed sizes (``padded_sizes``: the largest of each size,
-    rounded up), so that pairs of similar sizes share one compiled program: one per vertex
-    bucket, not one per pair of buckets or per face count and fan width."""
-    sizes = padded_sizes(
+def pair_sizes(*xs: Sampled) -> tuple[int, int, int]:
+    """The common bucketed (V, F, W) that ``_bucketed`` pads the shapes to."""
+    return padded_sizes(
         max(x.vertices.shape[0] for x in xs),
         max(x.faces.shape[0] for x in xs),
         max(x.fan.shape[1] for x in xs),
         PAIR_FAN_WIDTH,
     )
+
+
+def _bucketed(*xs: Sampled) -> list[Sampled]:
+    """The shapes padded to common bucketed sizes (``padded_sizes``: the largest of each size,
+    rounded up), so that pairs of similar sizes share one compiled program: one per vertex
+    bucket, not one per pair of buckets or per face count and fan width."""
+    sizes = pair_sizes(*xs)
     return [pad_sampled(x, *sizes) for x in xs]
 
 

@@ -29,10 +29,10 @@ from tqdm.auto import tqdm
 
 from ._checks import finite_number, positive_int
 from ._jit import jit
-from .distances import _solve_result, fingerprint, host_threads
+from .distances import _solve_result, fingerprint, host_threads, pair_sizes
 from .objective import distortions, mean_distortion
 from .pairwise import _solver_settings, prepare_shapes
-from .problems import PAIR_FAN_WIDTH, Sampled, check_distance_matrix, pad_sampled, padded_sizes
+from .problems import Sampled, check_distance_matrix, pad_sampled
 from .solvers.embedding import MeshPoints
 from .solvers.gh import GMDSOptions, irls
 from .store import PreparedShapes
@@ -172,13 +172,7 @@ def refine_matrix(
         padded copies are kept, as the sorted pairs use each several times in a row (padding
         copies two V×V matrices: it was a third of the refinement's time)."""
         with lock:
-            x, y = _shape(i), _shape(j)
-            sizes = padded_sizes(
-                max(x.vertices.shape[0], y.vertices.shape[0]),
-                max(x.faces.shape[0], y.faces.shape[0]),
-                max(x.fan.shape[1], y.fan.shape[1]),
-                PAIR_FAN_WIDTH,
-            )
+            sizes = pair_sizes(_shape(i), _shape(j))
             return _padded(i, sizes), _padded(j, sizes)
 
     keys: dict = {}

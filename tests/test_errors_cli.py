@@ -287,6 +287,16 @@ def test_atomic_path_errors_name_the_users_path(tmp_path):
     assert str(blocker / "out.npy") in str(info.value)
 
 
+def _two_discs(tmp_path, width: int, second: tuple[int, int]):
+    """A PNG (black on white) of a disc of radius 20 at x = 30 and a second one (x, radius)."""
+    yy, xx = np.mgrid[:80, :width]
+    x, r = second
+    two = ((xx - 30) ** 2 + (yy - 40) ** 2 < 20**2) | ((xx - x) ** 2 + (yy - 40) ** 2 < r**2)
+    path = tmp_path / "two.png"
+    Image.fromarray(np.where(two, 0, 255).astype(np.uint8)).save(path)
+    return path
+
+
 @pytest.mark.filterwarnings("default::UserWarning")
 def test_warnings_are_one_line_each_on_stderr(tmp_path, capsys, monkeypatch):
     """A loading warning reaches the user as one line naming the command and the file (above
@@ -294,10 +304,7 @@ def test_warnings_are_one_line_each_on_stderr(tmp_path, capsys, monkeypatch):
     from gmds_jax.preprocess import mesh_cache
 
     monkeypatch.setenv(mesh_cache.ENV, "off")
-    yy, xx = np.mgrid[:80, :80]
-    two = ((xx - 30) ** 2 + (yy - 40) ** 2 < 20**2) | ((xx - 68) ** 2 + (yy - 40) ** 2 < 5**2)
-    path = tmp_path / "two.png"
-    Image.fromarray(np.where(two, 0, 255).astype(np.uint8)).save(path)
+    path = _two_discs(tmp_path, width=80, second=(68, 5))
     assert main(["shape", str(path), "--n-vertices", "100"]) == 0
     out, err = capsys.readouterr()
     lines = [line for line in err.splitlines() if line.strip()]
@@ -312,10 +319,7 @@ def test_an_image_of_two_shapes_is_refused_unless_told(tmp_path, capsys, monkeyp
     from gmds_jax.preprocess import mesh_cache
 
     monkeypatch.setenv(mesh_cache.ENV, "off")
-    yy, xx = np.mgrid[:80, :120]
-    two = ((xx - 30) ** 2 + (yy - 40) ** 2 < 20**2) | ((xx - 90) ** 2 + (yy - 40) ** 2 < 12**2)
-    path = tmp_path / "two.png"
-    Image.fromarray(np.where(two, 0, 255).astype(np.uint8)).save(path)
+    path = _two_discs(tmp_path, width=120, second=(90, 12))
     assert main(["shape", str(path), "--n-vertices", "100"]) == 2
     line = _error(capsys)
     assert "second largest" in line and "--on-multiple ignore" in line

@@ -118,14 +118,24 @@ def test_bad_input(shapes):
 
 
 @pytest.mark.slow
-def test_matrix_command_refines(tmp_path, capsys):
+def test_matrix_command_refines(tmp_path, capsys, monkeypatch):
     for k, (c, s) in enumerate(POSES[:4]):
         mask = datasets.articulated_shape(c, seed=s, size=110).mask
         Image.fromarray(np.where(mask, 0, 255).astype(np.uint8)).save(tmp_path / f"s{k}.png")
+    calls, real = [], gj.refine_matrix
+
+    def recorded(shapes, D, **kwargs):
+        calls.append(kwargs)
+        return real(shapes, D, **kwargs)
+
+    monkeypatch.setattr(gj, "refine_matrix", recorded)
     args = ["--n-vertices", "150", "--n-samples", "8", "--distance", "linf", "--no-cache"]
     assert main(["matrix", str(tmp_path), "--out", str(tmp_path / "D.npy"), *args]) == 0
+    assert calls == []  # off by default
     out = ["--out", str(tmp_path / "R.npy"), *args, "--refine", "2"]
     assert main(["matrix", str(tmp_path), *out]) == 0
+    assert len(calls) == 1 and calls[0]["passes"] == 2 and calls[0]["distance"] == "linf"
+    assert calls[0]["n_samples"] == 8
     D, R = np.load(tmp_path / "D.npy"), np.load(tmp_path / "R.npy")
     assert np.all(R <= D) and np.array_equal(R, R.T)
     assert np.array_equal(R, gj.refine_matrix(
