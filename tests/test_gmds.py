@@ -321,7 +321,9 @@ def test_levels():
     opts = gj.GMDSOptions()
     parts = objective.Parts(*(jnp.ones(3),) * 4, jnp.float32(1))
     assert gh.skips_levels(opts) and not gh.skips_levels(opts, parts)
-    assert not gh.skips_levels(gj.GMDSOptions(loss="lp", p=1.0))
+    assert gh.skips_levels(gj.GMDSOptions(loss="lp", p=1.0)) and gh.skips_levels(
+        gj.GMDSOptions(loss="l2")
+    )
     assert gh.level_groups((6, 12, 50), 2) == ((6, 12), (50,))
     assert gh.level_groups((6, 12, 48, 100), 1) == ((6,), (12,), (48,), (100,))
     assert gh.level_groups((6, 12, 24), 2, merge=False) == ((6,), (12,), (24,))

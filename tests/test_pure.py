@@ -282,6 +282,27 @@ def test_loss_objects_are_their_names(name, params, loss):
     assert jax.jit(lambda x, fn: fn.rho(x))(r, loss).shape == r.shape  # static under jit
 
 
+def test_irls_exponent_schedules():
+    """L∞ rises from p = 2 (``linf_schedule``); L_p goes from 2 to its p in the first half of
+    the rounds and stays there (its last rounds are the loss itself); the other losses have
+    no exponent."""
+    losses = gj.losses
+    assert losses.LInf().schedule(6) == losses.LINF_SCHEDULE
+    assert losses.Lp(1.0).schedule(6) == (2.0, 1.5, 1.0, 1.0, 1.0, 1.0)
+    assert losses.Lp(3.0).schedule(2) == (2.0, 3.0)
+    for p in (1.0, 1.5, 2.0, 4.0):
+        for rounds in range(1, 9):
+            s = losses.Lp(p).schedule(rounds)
+            assert (
+                len(s) == rounds
+                and s[-1] == p
+                and s[rounds // 2 :] == (p,) * (rounds - rounds // 2)
+            )
+            assert s[0] == (2.0 if rounds > 1 else p)
+    for loss in (losses.L2(), losses.Huber(0.1), losses.GemanMcClure(0.1)):
+        assert loss.schedule(6) is None
+
+
 def test_loss_objects_check_their_parameters():
     with pytest.raises(ValueError, match="p >= 1"):
         gj.losses.Lp(0.5)

@@ -2,9 +2,10 @@
 
 Two embeddings f: S_N → T(Q) and g: Q_M → T(S), coupled by the mixed term
 |d_S(s_i, g(q_k)) − d_Q(q_k, f(s_i))|, are refined by alternating sweeps (``embedding.sweep``:
-all points' block steps at once under an exact line search, then face hops) inside an IRLS loop (eq. 37) that reaches L∞ through an increasing p
-schedule, over a farthest-point multiresolution hierarchy (§6.4; for N = 50 and L∞ 6, 12, 50
-samples, the two coarsest as one loop on padded samples; 6, 12, 24, 50 otherwise) started
+all points' block steps at once under an exact line search, then face hops) inside an IRLS loop
+(eq. 37) that reaches L∞ through an increasing p schedule (L_p: from p = 2 down to p), over a
+farthest-point multiresolution hierarchy (§6.4; for N = 50 6, 12, 50 samples, the two coarsest
+as one loop on padded samples; 6, 12, 24, 50 for the partial problem) started
 from the discrete initialisation (§6.5, exhaustive and greedy).  Everything is one pure function of two
 ``Sampled`` shapes: jit-compiled, vmappable over pairs, with static options.
 """
@@ -22,7 +23,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._checks import finite_number, positive_int
 from .._ops import batched_like
-from ..losses import LInf, Loss, as_loss, linf_schedule
+from ..losses import Loss, as_loss
 from ..objective import (
     Parts,
     distortions,
@@ -195,7 +196,7 @@ class GHSolution(eqx.Module):
 def levels_for(n: int, n0: int, step: int = 2) -> tuple[int, ...]:
     """Multiresolution sizes (§6.4): n0 and 2 n0 (the levels every initial hypothesis goes
     through), then ×``step`` while ≤ 3n/4, then n: for n = 50, 6, 12, 24, 50 (step 2) or
-    6, 12, 50 (step 4: ``solve_gh``'s plan for the plain L∞ problem, ``skips_levels``)."""
+    6, 12, 50 (step 4: ``solve_gh``'s plan for the plain problem, ``skips_levels``)."""
     sizes = [min(n0, n)]
     if 2 * sizes[0] <= 0.75 * n:
         sizes.append(2 * sizes[0])
@@ -208,18 +209,25 @@ def levels_for(n: int, n0: int, step: int = 2) -> tuple[int, ...]:
 
 def skips_levels(opts: GMDSOptions, parts: Parts | None = None) -> bool:
     """Whether ``solve_gh`` quadruples the sizes after 2 n0 (6, 12, 50) and runs the two
-    coarsest levels as one loop: for the plain L∞ problem (no ``parts``).
+    coarsest levels as one loop: for the plain problem (no ``parts``), with any loss.
 
-    Its IRLS schedule starts again at p = 2 (least squares) on every level, so an
-    intermediate level mostly gives the next a start, which that level's first rounds also
-    give.  Measured against 6, 12, 24, 50 (one loop per level, N = 50): about 40 % less
-    compile time and the same solve time (the one loop costs the 6-sample level the time of
-    a 12-sample one), for L∞ distances 0.8-1.7 % higher (geometric mean over 4,851 Kimia-99
-    pairs and 2 × 190 built-in pairs) and the same retrieval.  The stress losses (L_p, L2,
-    robust) minimise one objective through all levels, and without 24 the L_p (p = 1)
-    distances were 7 % higher; the partial problem's frontiers were 5 % higher on 24
-    held-out cases: both keep every level, each its own loop."""
-    return isinstance(opts.loss, LInf) and parts is None
+    A solve's compile time grows with its distinct level sizes (about 3 s of XLA each on a
+    2-core CPU), so this halves it.  The IRLS exponents start again at p = 2 on every level
+    (``Loss.schedule``: L∞ and L_p), so an intermediate level mostly gives the next a start,
+    which that level's first rounds also give.  Measured against 6, 12, 24, 50 (N = 50, 600
+    vertices; the 16-pair chunk, one process):
+    - L∞: compile about 40 % less, the same solve time, distances 0.8-1.7 % higher
+      (geometric mean over 4,851 Kimia-99 pairs and 2 × 190 built-in pairs), the same
+      retrieval;
+    - L_p (p = 1, with ``lp_schedule``'s continuation, against the four levels with p = 1
+      from the first round, as before 2026-12-25): compile 7.6-9.3 against 11.6-15.0 s, a
+      solve 3-10 % slower, values 1.1 % lower on Kimia-99 and on 200 Tari-1000 shapes
+      (−2.5 to +0.9 % on other sets), bull's eye 0.913 against 0.917 and 0.904 against 0.905
+      (without the continuation 0.916 and 0.899, values 4-5 % higher);
+    - L2: values 1.5 % higher; Huber 1 % lower (16 built-in pairs).
+    The partial problem's frontiers were 5 % higher on 24 held-out cases without the
+    24-sample level: it keeps every level, each its own loop."""
+    return parts is None
 
 
 def _prefix(X: Sampled, n: int) -> Sampled:
@@ -310,7 +318,8 @@ def irls(
         )
     DA, DB = A.sample_geodesics(), B.sample_geodesics()
     mu, nu = A.measure, B.measure
-    schedule = jnp.asarray(linf_schedule(rounds), DA.dtype)
+    exponents = opts.loss.schedule(rounds)  # L∞ and L_p: p per round; else None
+    schedule = None if exponents is None else jnp.asarray(exponents, DA.dtype)
     eye_n = 1 - jnp.eye(mu.shape[0], dtype=DA.dtype)
     eye_m = 1 - jnp.eye(nu.shape[0], dtype=DA.dtype)
     # The terms that stay fixed while a map moves, as per-vertex columns: distances to the
@@ -326,7 +335,7 @@ def irls(
         (r_f, r_g, r_m), outs, d_a_g = terms
         # One scale for all term families keeps their relative weights (L_p, L∞).
         scale = max_distortion(r_f, r_g, r_m, outs)
-        p = schedule[r] if isinstance(opts.loss, LInf) else None  # the L∞ schedule's exponent
+        p = None if schedule is None else schedule[r]
 
         def w(res):
             return opts.loss.weights(res, scale=scale, p=p)
