@@ -1,6 +1,7 @@
 """The pure layer: ``solve_pair`` / ``solve_partial`` under jit and vmap, convergence reports,
 and gradients with respect to vertex positions (``Deformable``) against finite differences."""
 
+import dataclasses
 import warnings
 
 import jax
@@ -301,6 +302,31 @@ def test_irls_exponent_schedules():
             assert s[0] == (2.0 if rounds > 1 else p)
     for loss in (losses.L2(), losses.Huber(0.1), losses.GemanMcClure(0.1)):
         assert loss.schedule(6) is None
+
+
+@pytest.mark.slow
+def test_the_lp_solve_follows_its_schedule(stars):
+    """The L_p IRLS takes its exponents from ``Loss.schedule``: the same loss with p from the
+    first round (the schedule of before) gives other maps, and a schedule at p = 2 throughout
+    gives the least-squares weights of L2 (the same maps when the best is kept by the same
+    objective: here L_p at p = 2 is L2)."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Flat(gj.losses.Lp):
+        def schedule(self, rounds):
+            return (self.p,) * rounds
+
+    opts = dict(SMALL, rounds=4, coarse_rounds=4)
+    with jax.enable_x64(True):
+        solve = jax.jit(gj.solve_pair, static_argnums=2)
+
+        def distances(loss):
+            options = gj.GMDSOptions(loss=loss, **opts)
+            return float(solve(stars[0], stars[1], options).lp_distance)
+
+        ramped, flat = distances(gj.losses.Lp(1.0)), distances(Flat(1.0))
+        assert ramped != flat  # the schedule reaches the weights
+        assert distances(Flat(2.0)) == pytest.approx(distances(gj.losses.L2()), rel=1e-9)
 
 
 def test_loss_objects_check_their_parameters():

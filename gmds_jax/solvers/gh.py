@@ -209,7 +209,8 @@ def levels_for(n: int, n0: int, step: int = 2) -> tuple[int, ...]:
 
 def skips_levels(opts: GMDSOptions, parts: Parts | None = None) -> bool:
     """Whether ``solve_gh`` quadruples the sizes after 2 n0 (6, 12, 50) and runs the two
-    coarsest levels as one loop: for the plain problem (no ``parts``), with any loss.
+    coarsest levels as one loop: for the plain problem (no ``parts``), with any loss (``opts``
+    no longer decides it; the argument stays for the callers that pass it).
 
     A solve's compile time grows with its distinct level sizes (about 3 s of XLA each on a
     2-core CPU), so this halves it.  The IRLS exponents start again at p = 2 on every level
