@@ -213,7 +213,7 @@ def padded_bytes(size: tuple[int, int, int], n_samples: int, dtype=np.float32) -
     memory a shape in flight takes (about 4·V² for the geodesics in float32)."""
     V, F, W = size
     item, N = np.dtype(dtype).itemsize, n_samples
-    return item * (V * V + V * N + 3 * N * V + 3 * V + N) + 4 * (6 * F + V * W + N) + V
+    return item * (V * V + V * N + 3 * N * V + 3 * V + N) + 4 * (6 * F + 2 * V * W + N) + V
 
 
 def _replicated(tree, devices: tuple):
@@ -926,7 +926,7 @@ def _shape_like(n_samples: int, dtype) -> Sampled:
     index = lambda *shape: np.zeros(shape, np.int32)  # noqa: E731
     N = n_samples
     return Sampled(
-        vertices=real(1, 2), faces=index(1, 3), neighbors=index(1, 3), fan=index(1, 1),
+        vertices=real(1, 2), faces=index(1, 3), neighbors=index(1, 3), fan=index(1, 1), fan_next=index(1, 1),
         geodesics=real(1, 1), areas=real(1), valid=np.zeros(1, bool), samples=index(N),
         to_samples=real(1, N), measure=real(N), area=real(), diameter=real(),
         ball_distances=real(N, 1), ball_area=real(N, 1), ball_moment=real(N, 1),

@@ -73,7 +73,8 @@ class Sampled(eqx.Module):
     Attributes:
       vertices: (V, 2) xy (shape units).
       faces: (F, 3) int32 vertex indices; neighbors: (F, 3) face across edge (f[k], f[k+1]), -1 boundary.
-      fan: (V, W) int32 faces incident to each vertex, -1 padded.
+      fan: (V, W) int32 faces incident to each vertex, -1 padded; fan_next: (V, W) int32 the
+        vertex after v in face ``fan[v, w]`` (the hop tests' probe into that face), -1 padded.
       geodesics: (V, V) inner distances between vertices (or a ``StackedGeodesics`` view).
       areas: (V,) vertex areas (zero for padding).
       valid: (V,) True for real (unpadded) vertices.
@@ -93,6 +94,7 @@ class Sampled(eqx.Module):
     faces: Int[Array, "*batch F 3"]
     neighbors: Int[Array, "*batch F 3"]
     fan: Int[Array, "*batch V W"]
+    fan_next: Int[Array, "*batch V W"]
     geodesics: Float[Array, "*batch V V"] | StackedGeodesics
     areas: Float[Array, "*batch V"]
     valid: Bool[Array, "*batch V"]
@@ -130,6 +132,15 @@ def _fans(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     fan = -np.ones((n_vertices, int(counts.max())), np.int64)
     fan[v, np.arange(len(v)) - start[v]] = f
     return fan
+
+
+def _fan_successors(faces: np.ndarray, fan: np.ndarray) -> np.ndarray:
+    """(V, W) ``Sampled.fan_next``: for each vertex v and face f = fan[v, w], the corner of f
+    after v (in f's order), -1 where the fan is padded."""
+    corners = faces[np.maximum(fan, 0)]  # (V, W, 3)
+    at = np.argmax(corners == np.arange(len(fan))[:, None, None], axis=2)
+    after = np.take_along_axis(corners, ((at + 1) % 3)[..., None], 2)[..., 0]
+    return np.where(fan >= 0, after, -1)
 
 
 def _farthest_points(D: np.ndarray, n: int, start: int) -> np.ndarray:
@@ -254,11 +265,13 @@ def sampled(
     ball_distances, ball_area, ball_moment = _balls(
         to_samples, areas / areas.sum(dtype=np.float64), dtype
     )
+    fan = _fans(faces, V)
     return Sampled(
         vertices=jax.device_put(np.asarray(shape.vertices, dtype) * dtype.type(s)),
         faces=jax.device_put(faces.astype(np.int32)),
         neighbors=jax.device_put(np.asarray(shape.neighbors, np.int32)),
-        fan=jax.device_put(_fans(faces, V).astype(np.int32)),
+        fan=jax.device_put(fan.astype(np.int32)),
+        fan_next=jax.device_put(_fan_successors(faces, fan).astype(np.int32)),
         geodesics=jax.device_put(scaled),
         areas=jax.device_put(areas * dtype.type(s * s)),
         valid=jax.device_put(np.ones(V, bool)),
@@ -312,8 +325,9 @@ def padded_sizes(
 def _padding(dv: int, df: int, dw: int) -> dict:
     """How each padded field of ``Sampled`` grows: field → (pad widths, fill value)."""
     rows_v, rows_f, cols_v = [(0, dv), (0, 0)], [(0, df), (0, 0)], [(0, 0), (0, dv)]
+    fans = ([(0, dv), (0, dw)], -1)
     return {
-        "vertices": (rows_v, 0), "faces": (rows_f, 0), "neighbors": (rows_f, -1), "fan": ([(0, dv), (0, dw)], -1),
+        "vertices": (rows_v, 0), "faces": (rows_f, 0), "neighbors": (rows_f, -1), "fan": fans, "fan_next": fans,
         "geodesics": ([(0, dv), (0, dv)], 0), "areas": ([(0, dv)], 0), "valid": ([(0, dv)], False), "to_samples": (rows_v, 0),
         "ball_distances": (cols_v, np.inf), "ball_area": (cols_v, 0), "ball_moment": (cols_v, 0),
     }  # fmt: skip

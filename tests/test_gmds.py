@@ -248,6 +248,54 @@ def test_discrete_maps_report_their_own_distortion(pair, method):
         assert float(d) == pytest.approx(np.abs(DA - DB[np.ix_(pi, pi)]).max(), abs=1e-5)
 
 
+@pytest.mark.parametrize("n0, k", [(3, 4), (4, 3), (5, 4), (6, 5), (7, 3)])
+def test_exhaustive_search_ranks_every_map_by_its_distortion(n0, k):
+    """``init._exhaustive`` against brute force over all k^n0 maps, even and odd n0, with and
+    without the single (out-of-part) terms: the distortions of its n_top best maps are the
+    n_top smallest, each the max over its pairs (and singles) of the tables' terms, and its
+    maps are distinct (the grid's factored form covers every map once, in row-major order)."""
+    import itertools as it
+
+    from gmds_jax.solvers.init import _exhaustive
+
+    rng = np.random.default_rng(n0 * 10 + k)
+    X = rng.random((n0 * k, 2))
+    DC = np.linalg.norm(X[:, None] - X[None], axis=-1).reshape(n0, k, n0, k).astype(np.float32)
+    DA = rng.random((n0, n0)).astype(np.float32)
+    DA = DA + DA.T
+    for single in (None, rng.random((n0, k)).astype(np.float32)):
+        maps = np.array(list(it.product(range(k), repeat=n0)))
+        i, j = np.triu_indices(n0, 1)
+        want = np.abs(DA[i, j] - DC[i, maps[:, i], j, maps[:, j]]).max(1)
+        if single is not None:
+            want = np.maximum(want, single[np.arange(n0), maps].max(1))
+        n_top = min(40, len(maps))
+        corr, dis = _exhaustive(
+            jnp.asarray(DA), jnp.asarray(DC), None if single is None else jnp.asarray(single), n_top
+        )
+        corr, dis = np.asarray(corr), np.asarray(dis)
+        np.testing.assert_array_equal(dis, np.sort(want)[:n_top])
+        np.testing.assert_array_equal(want[np.ravel_multi_index(corr.T, (k,) * n0)], dis)
+        assert len({tuple(c) for c in corr}) == n_top
+
+
+def test_fan_successors_are_the_next_corners(pair):
+    """``Sampled.fan_next``: for every vertex and face of its fan, the face's corner after the
+    vertex; -1 exactly where the fan is padded (also after ``pad_sampled``)."""
+    _, _, (A, _) = pair
+    faces, fan, nxt = (np.asarray(x) for x in (A.faces, A.fan, A.fan_next))
+    for v in range(fan.shape[0]):
+        for f, u in zip(fan[v], nxt[v]):
+            if f < 0:
+                assert u == -1
+            else:
+                c = list(faces[f])
+                assert u == c[(c.index(v) + 1) % 3]
+    P = pad_sampled(A, fan.shape[0] + 5, faces.shape[0] + 7, fan.shape[1] + 2)
+    assert np.all(np.asarray(P.fan_next)[np.asarray(P.fan) < 0] == -1)
+    np.testing.assert_array_equal(np.asarray(P.fan_next)[: fan.shape[0], : fan.shape[1]], nxt)
+
+
 def test_pooled_search_keeps_the_better_of_both_per_orientation(pair):
     """The best orientation-preserving and -reversing maps of the pool are the better of the
     two searches' — on cases where each search wins somewhere, so dropping either pool fails."""

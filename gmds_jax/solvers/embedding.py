@@ -337,15 +337,10 @@ def _hops(pts: MeshPoints, X: Sampled, values, fixed_columns, bound, d_t, c_t, w
     )
     # On a vertex: the fan, each face probed through the vertex after the point's.
     v = corners[rows, jnp.argmax(b, axis=1)]
-    fan = X.fan[v]  # (n, W)
-    fv = X.faces[jnp.maximum(fan, 0)]  # (n, W, 3)
-    kv = jnp.argmax(fv == v[:, None, None], axis=2)
-    fan_u = jnp.take_along_axis(fv, ((kv + 1) % 3)[..., None], 2)[..., 0]
+    fan, fan_u = X.fan[v], X.fan_next[v]  # (n, W)
     first = jnp.arange(W) == 0
     on_edge = ((n_zero == 1) & (across >= 0))[:, None] & first
-    probe = jnp.where(
-        (n_zero == 2)[:, None], jnp.where(fan >= 0, fan_u, -1), jnp.where(on_edge, far[:, None], -1)
-    )  # (n, W)
+    probe = jnp.where((n_zero == 2)[:, None], fan_u, jnp.where(on_edge, far[:, None], -1))  # (n, W)
     probe_face = jnp.where((n_zero == 2)[:, None], fan, jnp.where(first, across[:, None], -1))
     u = jnp.maximum(probe, 0)
     du = values[u]  # (n, W, n): from u to every point

@@ -143,21 +143,49 @@ def _orientation_choice(A: Sampled, B: Sampled, maps, dis, n_maps: int):
 def _exhaustive(DA, DC, single, n_top: int):
     """All K^n0 maps of C_1 × ... × C_n0: (n_top, n0) candidate indices of the best, their distortions."""
     n0, k = DC.shape[:2]
+    h = n0 // 2
 
-    def along(table, axes):
-        shape = [1] * n0
-        for ax in axes:
-            shape[ax] = k
-        return table.reshape(shape)
+    def terms_max(terms, n_axes):
+        """The max of (table, axes) terms, each broadcast along its axes of a (k,)*n_axes grid."""
+        out = jnp.zeros((k,) * n_axes, DA.dtype)
+        for table, axes in terms:
+            shape = [1] * n_axes
+            for ax in axes:
+                shape[ax] = k
+            out = jnp.maximum(out, table.reshape(shape))
+        return out
 
-    # The maps are the grid C_1 × ... × C_n0 (row-major): the distortion of pair
-    # (i, j) is a (k, k) table broadcast along axes i and j; the max over pairs needs no gather.
-    dis = jnp.zeros((k,) * n0, DA.dtype)
-    for i, j in itertools.combinations(range(n0), 2):
-        dis = jnp.maximum(dis, along(jnp.abs(DA[i, j] - DC[i, :, j, :]), (i, j)))
-    if single is not None:
-        for i in range(n0):
-            dis = jnp.maximum(dis, along(single[i], (i,)))
+    def pair(i, j):  # (k, k): the distortion of pair (i, j) for every two candidates
+        return jnp.abs(DA[i, j] - DC[i, :, j, :])
+
+    def within(points, offset=0):  # the pair and single terms among offset + ``points``
+        terms = [
+            (pair(offset + i, offset + j), (i, j)) for i, j in itertools.combinations(points, 2)
+        ]
+        terms += [] if single is None else [(single[offset + i], (i,)) for i in points]
+        return terms_max(terms, len(points))
+
+    # The maps are the grid C_1 × ... × C_n0 (row-major), held as (k,)*h × (k^(n0-h),): the
+    # first h points' axes, then the other points' grid flattened (the same order).  A pair term
+    # is a (k, k) table broadcast along two axes.  Reduced first to small tables (the terms
+    # within each half; for each first-half point, the max of its pairs with the second half,
+    # (k, k^(n0-h))), the grid is the max of h + 2 broadcasts of contiguous rows instead of
+    # n0 (n0 − 1) / 2: XLA would otherwise fuse the tables into it and compute every term again
+    # for every map (4× the time at n0 = 6).  The loops (``lax.map``) keep the tables apart.
+    def with_second_half(a):  # (k, k^(n0-h)): first-half point a's pairs with the second half
+        terms = [(pair(a, j), (0, 1 + j - h)) for j in range(h, n0)]
+        return terms_max(terms, 1 + n0 - h).reshape(k, -1)
+
+    rows = jax.lax.map(with_second_half, jnp.arange(h))
+    if n0 % 2 == 0:  # the two halves' tables alike: one loop over them
+        head, rest = jax.lax.map(lambda offset: within(range(h), offset), jnp.asarray([0, h]))
+    else:
+        head, rest = within(range(h)), within(range(n0 - h), h)
+    dis = jnp.maximum(head[..., None], rest.reshape(-1))
+    for a in range(h):
+        shape = [1] * h + [rows.shape[2]]
+        shape[a] = k
+        dis = jnp.maximum(dis, rows[a].reshape(shape))
     dis = dis.reshape(-1)
     top = jax.lax.top_k(-dis, min(n_top, dis.shape[0]))[1]
     return jnp.stack(jnp.unravel_index(top, (k,) * n0), axis=1), dis[top]
