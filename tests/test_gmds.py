@@ -468,8 +468,10 @@ def _equations(jaxpr):
 
 def test_a_vmapped_solve_traces_one_sweep_per_level_group_and_no_conditional(pair, monkeypatch):
     """The f and g sweeps of a level have the same shapes and share one trace (an inner jit),
-    and a sweep holds no conditional (vmap's rule for one traces each branch twice): the two
-    costs that made tracing a GH chunk take about twice as long."""
+    and no sweep is in or holds a conditional (vmap's rule for one traces each branch twice):
+    the two costs that made tracing a GH chunk take about twice as long.  The one conditional
+    is the merged coarse loop's skip of a level extension that adds no samples (15 equations
+    of about 9,500 in a GH chunk)."""
     from gmds_jax.solvers import embedding
 
     _, _, (A, B) = pair
@@ -487,12 +489,26 @@ def test_a_vmapped_solve_traces_one_sweep_per_level_group_and_no_conditional(pai
     jaxpr = jax.make_jaxpr(solve)(gj.stack([Ap, Bp]), gj.stack([Bp, Ap])).jaxpr
     sizes = gh.levels_for(A.n_samples, opts.init_points)
     assert len(traced) == len(gh.level_groups(sizes, 2)) == 2  # levels 6 and 12 in one loop
-    conditionals = [
-        e
-        for e in _equations(jaxpr)  # JAX's own platform-dependent lowerings aside
-        if e.primitive.name == "cond" and e.params.get("branches_platforms") is None
-    ]
-    assert not conditionals
+
+    def conditionals(eqns):  # JAX's own platform-dependent lowerings aside
+        return [
+            e
+            for e in eqns
+            if e.primitive.name == "cond" and e.params.get("branches_platforms") is None
+        ]
+
+    assert len(conditionals(_equations(jaxpr))) <= 1
+
+    def sweeps(eqns):
+        return [
+            e for e in eqns if e.primitive.name in ("jit", "pjit") and e.params["name"] == "sweep"
+        ]
+
+    for e in conditionals(_equations(jaxpr)):
+        assert not any(sweeps(_equations(branch.jaxpr)) for branch in e.params["branches"])
+    assert sweeps(_equations(jaxpr))  # the checks below see the sweeps
+    for e in sweeps(_equations(jaxpr)):
+        assert not conditionals(_equations(e.params["jaxpr"].jaxpr))
 
 
 def test_mesh_points_helpers(pair):

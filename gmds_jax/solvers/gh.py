@@ -552,10 +552,15 @@ def solve_gh(
         counts = jnp.asarray(group, jnp.int32)
         f, g = _padded_points(f, n), _padded_points(g, n)
 
+        def extended(k, f, g):
+            f = _extend_padded(f, a, b, before[k], counts[k], m_a)
+            return f, _extend_padded(g, b, a, before[k], counts[k], m_b)
+
         def body(k, carry):
             f, g, _, rows = carry
-            f = _extend_padded(f, a, b, before[k], counts[k], m_a)
-            g = _extend_padded(g, b, a, before[k], counts[k], m_b)
+            # A level that adds no samples (the first, when the maps come with its n0 points)
+            # skips the placement: the loop index is never batched, so this stays a branch.
+            f, g = jax.lax.cond(before[k] < counts[k], extended, lambda k, f, g: (f, g), k, f, g)
             (f, g, score), history = irls(a, b, f, g, opts, rounds, p, active=counts[k])
             return f, g, score, rows.at[k].set(pad(history))
 
