@@ -171,7 +171,9 @@ def _exhaustive(DA, DC, single, n_top: int):
     # within each half; for each first-half point, the max of its pairs with the second half,
     # (k, k^(n0-h))), the grid is the max of h + 2 broadcasts of contiguous rows instead of
     # n0 (n0 − 1) / 2: XLA would otherwise fuse the tables into it and compute every term again
-    # for every map (4× the time at n0 = 6).  The loops (``lax.map``) keep the tables apart.
+    # for every map (the search took 0.68 against 0.52 ms per pair and direction at n0 = 6, 16
+    # pairs).  The loops (``lax.map``) keep the tables apart (for an odd n0 the halves' tables
+    # differ in shape and only the rows are kept apart).
     def with_second_half(a):  # (k, k^(n0-h)): first-half point a's pairs with the second half
         terms = [(pair(a, j), (0, 1 + j - h)) for j in range(h, n0)]
         return terms_max(terms, 1 + n0 - h).reshape(k, -1)
