@@ -17,3 +17,17 @@ def median_time(fn, repeats: int, *, warmup: bool = True) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def alternated_median_times(fns, repeats: int) -> list[float]:
+    """Median wall times (s) of ``repeats`` calls of each of ``fns`` (compiled already), the
+    calls alternated round by round (forward, then backward order), so that a machine whose
+    speed drifts within a run slows all of them alike."""
+    times = [[] for _ in fns]
+    for r in range(repeats):
+        order = range(len(fns)) if r % 2 == 0 else reversed(range(len(fns)))
+        for k in order:
+            t0 = time.perf_counter()
+            fns[k]()
+            times[k].append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in times]

@@ -22,7 +22,7 @@ sample) and their distortion is evaluated on the sample matrices.  "within 5 %" 
 method's value is ≤ 1.05 × the smaller of the two for that pair (lower is better).
 N ≥ 100 uses ``--pairs-large`` pairs.  Then the same quality over every pair of the 20 shapes
 (190) at N = 50 (``--quality-n``; 0 skips it): 32 pairs leave "within 5 %" a few pairs' noise
-(one pair is 3 %).  Then time per pair vs batch size at N = 50.
+(one pair is 3 %).  Then time per pair vs batch size at N = 50 (the batch sizes timed alternately).
 
 With ``--matrix-folder`` (e.g. ../shared/data/tari1000), what a user waits for: the whole
 ``gmds-jax matrix`` command on the first ``--matrix-shapes`` images of the folder (every
@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import ot
-from _timing import median_time
+from _timing import alternated_median_times, median_time
 
 import gmds_jax as gj
 from gmds_jax.distances import gmds_options
@@ -327,16 +327,19 @@ def main():
     N = 50 if 50 in args.n_samples else args.n_samples[0]
     prepared = prepare_shapes(shapes, N, "area")
     stack = padded_stack(prepared)
-    rows = []
+    runs, firsts, counts = [], [], []
     for b in args.batch_sizes:
         P = max(b, min(args.pairs, 2 * b if b >= 8 else 8))
         sel = order[:P]
-        run = gmds_runner(stack, iu[sel], ju[sel], b, opts)
+        runs.append(gmds_runner(stack, iu[sel], ju[sel], b, opts))
         t0 = time.perf_counter()
-        run()
-        first = time.perf_counter() - t0
-        t = median_time(run, args.repeats, warmup=False)
-        rows.append((b, P, t, first))
+        runs[-1]()
+        firsts.append(time.perf_counter() - t0)
+        counts.append(P)
+    # Timed alternately: the machine's speed drifts within a run (by 1.3× between this table
+    # and the throughput table's row of the same batch size, timed one after the other).
+    times = alternated_median_times(runs, args.repeats)
+    rows = list(zip(args.batch_sizes, counts, times, firsts))
     print(f"\n### GMDS time per pair vs batch size (N = {N})\n")
     print("| batch size | pairs | ms / pair | pairs/s | compile s |")
     print("|---|---|---|---|---|")
