@@ -11,12 +11,7 @@ def median_time(fn, repeats: int, *, warmup: bool = True) -> float:
     """Median wall time (s) of ``repeats`` calls of ``fn`` (after one untimed call when ``warmup``)."""
     if warmup:
         fn()  # compile / warm up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return alternated_median_times([fn], repeats)[0]
 
 
 def alternated_median_times(fns, repeats: int) -> list[float]:
